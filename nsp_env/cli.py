@@ -1,0 +1,160 @@
+"""The ``nsp-env`` command: one entry point, a subcommand per job (``nsp-env --help``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="simulate a crowd on a built-in scene, write a video, print collision and goal rates",
+        description="Simulate N pedestrians under NSP-SFM forces (hand-tuned social force "
+        "parameters tau = 0.5 s, k_nj = 25, k_env = 65 until an NSP checkpoint is shipped), "
+        "write a video with force arrows and print the collision rate and goal success.",
+    )
+    p.add_argument("--scene", default="plaza", help="scene name or YAML path (default: plaza)")
+    p.add_argument("--agents", type=_positive_int, default=100, help="number of pedestrians")
+    p.add_argument("--steps", type=_positive_int, default=150, help="steps of 0.4 s (default 150 = 60 s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--model", default="sf25", choices=["sf25", "sf50"], help="crowd model")
+    p.add_argument("--out", type=Path, default=Path("nsp_env_demo"), help="output folder")
+    p.add_argument("--no-video", action="store_true", help="skip rendering the video")
+    p.add_argument("--contact-mode", choices=["sense", "resolve"], default="sense",
+                   help="pymunk contacts: only detect, or also resolve overlaps")
+    p.set_defaults(func=_run_demo)
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from nsp_env.env import CrowdConfig, CrowdSimulator
+    from nsp_env.physics import SOCIAL_FORCE_PRESETS
+    from nsp_env.render import render_frame, write_video
+    from nsp_env.rollout import run_rollout
+    from nsp_env.scenes import load_scene
+
+    scene = load_scene(args.scene)
+    config = CrowdConfig(n_agents=args.agents, max_steps=args.steps, contact_mode=args.contact_mode)
+    sim = CrowdSimulator(scene, config, crowd_model=SOCIAL_FORCE_PRESETS[args.model])
+
+    def draw(s: CrowdSimulator):
+        t = s.step_count * s.config.dt
+        alive = int(s.state.alive[0].sum())
+        return render_frame(
+            scene, **s.render_arrays(), text=f"{scene.name}  t = {t:5.1f} s  walking: {alive}"
+        )
+
+    start = time.perf_counter()
+    rollout = run_rollout(
+        sim, args.steps, seed=args.seed, render=None if args.no_video else draw, progress=True
+    )
+    wall = time.perf_counter() - start
+    args.out.mkdir(parents=True, exist_ok=True)
+    two_r = 2 * sim.radius_px
+    windows = rollout.window_collision_rates(two_r)
+    summary = {
+        "scene": scene.name,
+        "agents": args.agents,
+        "steps": int(rollout.positions.shape[0] - 1),
+        "dt_s": config.dt,
+        "model": args.model,
+        "model_parameters": dataclasses.asdict(SOCIAL_FORCE_PRESETS[args.model]),
+        "seed": args.seed,
+        "agent_radius_px": sim.radius_px,
+        "collision_rate_episode": float(rollout.episode_collision_rate()[0]),
+        "collision_rate_4.8s_windows_mean": float(windows.mean()) if windows.numel() else 0.0,
+        "colliding_pairs_episode": int(rollout.pair_counts[0]),
+        "goal_success": float(rollout.goal_success()[0]),
+        "mean_time_to_goal_s": float(rollout.time_to_goal()[0]),
+        "wall_time_s": round(wall, 2),
+    }
+    if rollout.frames:
+        video = write_video(rollout.frames, args.out / "demo.mp4", fps=10)
+        summary["video"] = str(video)
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"scene {scene.name}: {args.agents} agents, {summary['steps']} steps of {config.dt} s, "
+          f"model {args.model}")
+    print(f"collision rate (whole run, 2r = {two_r:.0f} px): "
+          f"{100 * summary['collision_rate_episode']:.2f} %  "
+          f"({summary['colliding_pairs_episode']} of {args.agents * (args.agents - 1) // 2} pairs)")
+    print(f"collision rate (mean over 4.8 s windows): "
+          f"{100 * summary['collision_rate_4.8s_windows_mean']:.3f} %")
+    print(f"goal success: {100 * summary['goal_success']:.1f} %, "
+          f"mean time to goal {summary['mean_time_to_goal_s']:.1f} s")
+    if "video" in summary:
+        print(f"video: {summary['video']}")
+    print(f"summary: {args.out / 'summary.json'}")
+    return 0
+
+
+def _add_scenes(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scenes", help="list the scenes that can be loaded",
+                       description="List built-in scenes and those found in the dataset folder.")
+    p.add_argument("--render", type=Path, default=None,
+                   help="also save a PNG of each built-in scene into this folder")
+    p.set_defaults(func=_run_scenes)
+
+
+def _run_scenes(args: argparse.Namespace) -> int:
+    from nsp_env.scenes import BUILTIN_SCENES, list_scenes, load_scene
+
+    for name in list_scenes():
+        print(name)
+    if args.render is not None:
+        from nsp_env.render import render_frame, save_image
+
+        args.render.mkdir(parents=True, exist_ok=True)
+        for name in BUILTIN_SCENES:
+            scene = load_scene(name)
+            frame = render_frame(scene, torch.zeros(0, 2).numpy(), text=repr(scene))
+            save_image(frame, args.render / f"{name}.png")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``nsp-env`` with all its subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="nsp-env",
+        description="A crowd environment driven by Neural Social Physics (NSP-SFM).",
+    )
+    parser.add_argument("--threads", type=_positive_int, default=2,
+                        help="torch CPU threads (default 2)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    _add_demo(sub)
+    _add_scenes(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``nsp-env`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, RuntimeError) as err:
+        # Errors raised on purpose carry a message for the user; no traceback.
+        parser.exit(2, f"nsp-env {args.command}: error: {err}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

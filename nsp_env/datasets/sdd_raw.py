@@ -1,0 +1,189 @@
+"""Original Stanford Drone Dataset annotations: ``sdd/raw/<video>.txt`` (spec 1.1, 1.4).
+
+Each line is ``track xmin ymin xmax ymax frame lost occluded generated "label"``: pixels of the
+original-resolution image, frames at 30 fps, label one of Pedestrian, Biker, Skater, Cart, Car,
+Bus. Following the official NSP preprocessing, positions are box centres (multiples of 0.5 px),
+frames are subsampled with ``frame % 12 == 0`` (2.5 fps, time step ``frame // 12``) and rows
+with ``lost == 1`` are dropped; every class is kept (non-pedestrians are context agents).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from nsp_env.datasets.errors import DatasetError, require_dir
+from nsp_env.datasets.neighbours import AgentTable, build_neighbours, windows_from_table
+from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
+from nsp_env.datasets.trajnet import SDD_FRAME_STEP
+from nsp_env.datasets.windows import DT, PEDESTRIAN, SDD_CLASSES, WINDOW_LEN, WindowBatch
+from nsp_env.paths import data_root
+
+_FIX = (
+    "each line must be 'track xmin ymin xmax ymax frame lost occluded generated \"Label\"' with "
+    f"a label in {', '.join(SDD_CLASSES)}, each track's frames increasing"
+)
+
+#: Outlier filter of the official preprocessing (spec 1.4), px/s and px/s^2.
+MAX_SPEED = 300.0
+SLOW_SPEED = 100.0
+MAX_ACCEL = 150.0
+
+
+def raw_dir(root: str | os.PathLike | None = None) -> Path:
+    """``<data root>/sdd/raw``."""
+    return data_root(root) / "sdd" / "raw"
+
+
+def raw_videos(root: str | os.PathLike | None = None) -> list[str]:
+    """Sorted names of the videos that have raw annotations (23 in the shipped data)."""
+    d = raw_dir(root)
+    require_dir(d, "SDD raw annotations")
+    return sorted(p.stem for p in d.glob("*_*.txt") if not p.stem.startswith("LICENSE"))
+
+
+def read_raw_file(path: str | os.PathLike, video: str | None = None) -> AgentTable:
+    """One raw annotation file as an `AgentTable` in pixels on the 2.5 fps grid.
+
+    Raises `DatasetError` with file and line for a malformed line, an unknown label, an empty
+    file, duplicate ``(frame, track)`` rows or a track's frames out of order.
+    """
+    path = Path(path)
+    what = "SDD raw annotation file"
+    # Class names become their integer codes so the whole file parses on numpy's fast path.
+    repl = {f'"{name}"': str(code) for name, code in SDD_CLASSES.items()}
+    data, lines = read_table(path, 10, what, _FIX, replacements=repl)
+    track = check_integer(data[:, 0], lines, path, what, "track id", _FIX)
+    frame = check_integer(data[:, 5], lines, path, what, "frame", _FIX)
+    label = check_integer(data[:, 9], lines, path, what, "label", _FIX)
+    bad = label > max(SDD_CLASSES.values())
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise DatasetError(f"unknown label code {label[k]}", path, line=int(lines[k]), fix=_FIX)
+    check_unique_and_ordered(frame, track, lines, path, what, _FIX, order="per_id")
+    keep = (frame % SDD_FRAME_STEP == 0) & (data[:, 6] == 0)
+    centre = np.stack(
+        [(data[keep, 1] + data[keep, 3]) / 2.0, (data[keep, 2] + data[keep, 4]) / 2.0], axis=1
+    )
+    return AgentTable.build(
+        video=video or path.stem,
+        time=frame[keep] // SDD_FRAME_STEP,
+        frame=frame[keep],
+        track=track[keep],
+        xy=centre,
+        label=label[keep],
+        units="px",
+        frame_step=SDD_FRAME_STEP,
+        source="raw",
+    )
+
+
+def load_raw_table(video: str, root: str | os.PathLike | None = None) -> AgentTable:
+    """The raw annotations of ``video`` (e.g. ``"gates_2"``) as an `AgentTable`."""
+    return read_raw_file(raw_dir(root) / f"{video}.txt", video)
+
+
+def _window_outliers(
+    table: AgentTable, start_time: np.ndarray, agent_window: np.ndarray, agent_rows: np.ndarray
+) -> np.ndarray:
+    """``[W]`` bool: the window fails the speed / acceleration filter (spec 1.4).
+
+    Speeds and accelerations are backward differences over consecutive present steps (px/s,
+    px/s^2) of the predicted pedestrians and of the pedestrian context tracks inside the window.
+    """
+    n_win = start_time.size
+    ped = table.label == PEDESTRIAN
+    rows = np.nonzero(ped)[0]
+    t = table.time[rows]
+    # Window of each pedestrian row: windows do not overlap (stride = length), so one lookup.
+    w = np.searchsorted(start_time, t, side="right") - 1
+    inside = (w >= 0) & (t < start_time[np.maximum(w, 0)] + WINDOW_LEN)
+    rows, w = rows[inside], w[inside]
+    trk, tt, xy = table.track[rows], table.time[rows], table.xy[rows]
+    # Consecutive rows of one track one step apart inside one window give a velocity.
+    same = (trk[1:] == trk[:-1]) & (tt[1:] == tt[:-1] + 1) & (w[1:] == w[:-1])
+    v = (xy[1:] - xy[:-1]) / DT
+    speed = np.where(same, np.linalg.norm(v, axis=1), 0.0)
+    same2 = same[1:] & same[:-1]
+    acc = np.where(same2, np.linalg.norm(v[1:] - v[:-1], axis=1) / DT, 0.0)
+    max_speed = np.zeros(n_win)
+    np.maximum.at(max_speed, w[1:], speed)
+    max_acc = np.zeros(n_win)
+    np.maximum.at(max_acc, w[2:], acc)
+    del agent_window, agent_rows
+    return (max_speed > MAX_SPEED) | ((max_speed > SLOW_SPEED) & (max_acc > MAX_ACCEL))
+
+
+def raw_windows(
+    table: AgentTable,
+    stride: int = WINDOW_LEN,
+    phase: int = 0,
+    min_pedestrians: int = 2,
+    outlier_filter: bool = True,
+    with_neighbours: bool = True,
+) -> WindowBatch:
+    """Spec 1.4 windows of one raw video (pixels).
+
+    Windows of 20 steps start every ``stride`` steps at times ``phase + k * stride``; predicted
+    agents are pedestrian tracks present at all 20 steps; windows need ``min_pedestrians`` of
+    them; ``outlier_filter`` drops windows over the speed / acceleration limits. Every other
+    row at each frame (any class, complete or not) is a context neighbour.
+    """
+    if len(table) == 0:
+        starts = np.zeros(0, np.int64)
+    else:
+        t0 = int(table.time.min())
+        first = phase + ((t0 - phase) // stride) * stride
+        starts = np.arange(first, int(table.time.max()) + 1, stride, dtype=np.int64)
+    win = windows_from_table(table, starts, WINDOW_LEN, PEDESTRIAN, min_pedestrians)
+    if outlier_filter and win.start_time.size:
+        if stride < WINDOW_LEN:
+            raise ValueError("the outlier filter assumes non-overlapping windows (stride >= 20)")
+        bad = _window_outliers(table, win.start_time, win.agent_window, win.agent_rows)
+        keep_agent = ~bad[win.agent_window]
+        new_id = np.cumsum(~bad) - 1
+        win = type(win)(
+            start_time=win.start_time[~bad],
+            agent_window=new_id[win.agent_window[keep_agent]],
+            agent_track=win.agent_track[keep_agent],
+            agent_rows=win.agent_rows[keep_agent],
+        )
+    pos = table.xy[win.agent_rows]
+    nb = None
+    if with_neighbours:
+        nb = build_neighbours(
+            table,
+            win.start_time,
+            win.agent_window,
+            pos,
+            exclude_window=win.agent_window,
+            exclude_track=win.agent_track,
+        )
+    return WindowBatch.from_numpy(
+        positions=pos,
+        units="px",
+        scene_names=[table.video],
+        scene_index=np.zeros(len(pos), np.int64),
+        window_id=win.agent_window,
+        start_frame=win.start_time[win.agent_window] * table.frame_step,
+        track_id=win.agent_track,
+        has_neighbours=np.full(len(pos), with_neighbours),
+        neighbours=nb,
+        frame_step=table.frame_step,
+    )
+
+
+def load_sdd_raw(
+    root: str | os.PathLike | None = None,
+    videos: list[str] | None = None,
+    **kwargs: object,
+) -> WindowBatch:
+    """Spec 1.4 windows of the raw videos (all shipped ones by default), pixels.
+
+    ``kwargs`` go to `raw_windows` (stride, phase, min_pedestrians, outlier_filter,
+    with_neighbours).
+    """
+    names = videos if videos is not None else raw_videos(root)
+    return WindowBatch.concat([raw_windows(load_raw_table(v, root), **kwargs) for v in names])

@@ -1,0 +1,123 @@
+"""Configuration of the crowd environment (frozen dataclasses; SI units unless a name says px)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """Per-agent reward terms for RL, summed each step.
+
+    Attributes:
+        progress_per_m: reward per metre of reduction in distance to the goal.
+        collision: reward (a penalty, so negative) for each step an agent's disc touches another.
+        goal: bonus on reaching the goal.
+        time_per_step: reward every step (negative: urgency).
+    """
+
+    progress_per_m: float = 1.0
+    collision: float = -1.0
+    goal: float = 10.0
+    time_per_step: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SpawnConfig:
+    """How agents start (the paper's density protocol: random starts and goals near the boundary).
+
+    Attributes:
+        preferred_speed_mps: mean walking speed v_0 at the start, m/s.
+        speed_std_mps: standard deviation of the starting speed, m/s.
+        min_speed_mps: starting speeds are drawn again below this, m/s.
+        heading_jitter_rad: the start velocity points at the goal up to +- this angle, rad.
+        deadline_slack: arrival deadline T = slack * straight-line distance / start speed.
+        min_goal_distance_fraction: goals are at least this fraction of the map diagonal away.
+        separation_radii: start positions are at least this many agent radii apart.
+        candidates: goal candidates tried per agent before taking the farthest one.
+    """
+
+    preferred_speed_mps: float = 1.3
+    speed_std_mps: float = 0.2
+    min_speed_mps: float = 0.5
+    heading_jitter_rad: float = math.pi / 12
+    deadline_slack: float = 1.0
+    min_goal_distance_fraction: float = 0.5
+    separation_radii: float = 2.0
+    candidates: int = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationConfig:
+    """What each agent observes (all in metres and seconds, world-fixed axes).
+
+    Attributes:
+        n_neighbours: K nearest neighbours observed.
+        neighbour_radius_m: neighbours beyond this are not observed, m.
+        n_rays: map rays, evenly spread over 360 degrees starting along +x.
+        ray_range_m: rays report at most this distance to an obstacle, m.
+    """
+
+    n_neighbours: int = 8
+    neighbour_radius_m: float = 6.0
+    n_rays: int = 16
+    ray_range_m: float = 4.0
+
+
+@dataclasses.dataclass(frozen=True)
+class CrowdConfig:
+    """Everything that defines an episode of the crowd environment.
+
+    Attributes:
+        n_agents: N pedestrians per environment.
+        max_steps: episode truncation, steps of ``dt`` (300 x 0.4 s = 2 min).
+        goal_radius_m: an agent within this distance of its goal has arrived, m.
+        on_goal: "leave" (the agent terminates and leaves the scene) or "respawn" (it gets a new
+            goal and walks on; for long runs).
+        max_acceleration_mps2: bound of the action space (acceleration), m/s^2.
+        action_out_of_bounds: "clip" finite out-of-bound actions to the bounds (counted in
+            ``infos``) or "error".
+        max_desired_speed_mps: cap on |v_des| (keeps late agents from sprinting), m/s.
+        agent_radius_m: disc radius for contacts; None uses the scene's (15 px SDD, 0.2 m ETH/UCY).
+        contact_mode: pymunk "sense" (detect only) or "resolve" (non-penetration).
+        walls: "solid" keeps discs out of obstacle pixels (`nsp_env.physics.walls`); "none"
+            leaves only the paper's soft F_env.
+        dt: time step, s (NSP is trained at 0.4 s).
+    """
+
+    n_agents: int = 50
+    max_steps: int = 300
+    goal_radius_m: float = 0.6
+    on_goal: Literal["leave", "respawn"] = "leave"
+    max_acceleration_mps2: float = 5.0
+    action_out_of_bounds: Literal["clip", "error"] = "clip"
+    max_desired_speed_mps: float | None = 2.5
+    agent_radius_m: float | None = None
+    contact_mode: Literal["sense", "resolve"] = "sense"
+    walls: Literal["solid", "none"] = "solid"
+    dt: float = 0.4
+    spawn: SpawnConfig = dataclasses.field(default_factory=SpawnConfig)
+    observation: ObservationConfig = dataclasses.field(default_factory=ObservationConfig)
+    reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        if self.n_agents < 1:
+            raise ValueError(f"n_agents must be at least 1, got {self.n_agents}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
+        if self.on_goal not in ("leave", "respawn"):
+            raise ValueError(f"on_goal must be 'leave' or 'respawn', got {self.on_goal!r}")
+        if self.action_out_of_bounds not in ("clip", "error"):
+            raise ValueError(
+                f"action_out_of_bounds must be 'clip' or 'error', got {self.action_out_of_bounds!r}"
+            )
+        if self.contact_mode not in ("sense", "resolve"):
+            raise ValueError(f"contact_mode must be 'sense' or 'resolve', got {self.contact_mode!r}")
+        if self.walls not in ("solid", "none"):
+            raise ValueError(f"walls must be 'solid' or 'none', got {self.walls!r}")
+        for name in ("goal_radius_m", "max_acceleration_mps2", "dt"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value}")

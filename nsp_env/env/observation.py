@@ -1,0 +1,116 @@
+"""Per-agent observations, built for all agents at once.
+
+Layout of one agent's flat float32 vector (world-fixed axes; metres, seconds):
+
+    [0:2]            own velocity v, m/s
+    [2:4]            vector to the goal p_T - p, m
+    [4]              time to the arrival deadline (T - t) dt, s (negative once missed)
+    [5 : 5 + 5K]     K nearest neighbours within the observation radius, nearest first, each
+                     (dx, dy, dvx, dvy, present): position and velocity relative to the agent
+                     (m, m/s) and 1.0 for a real neighbour; empty slots are all zero
+    [5 + 5K : ]      R map rays at angles 2 pi r / R from +x (image axes: +y points down), the
+                     distance to the first obstacle pixel or map border, m, capped at the ray range
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from nsp_env.env.config import ObservationConfig
+from nsp_env.physics.neighbours import NeighbourPairs, find_neighbours
+from nsp_env.physics.state import CrowdState
+
+SELF_SIZE = 5
+NEIGHBOUR_FEATURES = 5
+
+
+def observation_size(config: ObservationConfig) -> int:
+    """Length of one agent's observation vector."""
+    return SELF_SIZE + NEIGHBOUR_FEATURES * config.n_neighbours + config.n_rays
+
+
+def rank_within_agent(pairs: NeighbourPairs, n_slots: int) -> tuple[Tensor, Tensor]:
+    """For packed pairs, (sort order, rank by distance among the same agent's pairs)."""
+    flat = pairs.flat_agent_index
+    by_distance = torch.argsort(pairs.distance, stable=True)
+    order = by_distance[torch.argsort(flat[by_distance], stable=True)]
+    sorted_flat = flat[order]
+    counts = torch.bincount(sorted_flat, minlength=n_slots)
+    starts = counts.cumsum(0) - counts
+    rank = torch.arange(len(order), device=order.device) - starts[sorted_flat]
+    return order, rank
+
+
+class RayCaster:
+    """Distances to the nearest obstacle pixel along fixed directions, for all agents at once."""
+
+    def __init__(self, obstacle: Tensor, n_rays: int, range_px: float, n_samples: int = 32):
+        self.height, self.width = obstacle.shape
+        self.blocked = obstacle.reshape(-1)
+        angle = torch.arange(n_rays, dtype=torch.float32) * (2 * math.pi / max(n_rays, 1))
+        self.directions = torch.stack([angle.cos(), angle.sin()], -1).to(obstacle.device)
+        self.range_px = float(range_px)
+        self.steps = torch.linspace(
+            self.range_px / n_samples, self.range_px, n_samples, device=obstacle.device
+        )
+
+    def cast(self, position: Tensor) -> Tensor:
+        """``[B, N, R]`` distance to the first blocked sample along each ray, px."""
+        # Sample points [B, N, R, S, 2] along each ray.
+        points = position[:, :, None, None, :] + (
+            self.directions[None, None, :, None, :] * self.steps[None, None, None, :, None]
+        )
+        col = torch.floor(points[..., 0]).to(torch.int64)
+        row = torch.floor(points[..., 1]).to(torch.int64)
+        outside = (col < 0) | (col >= self.width) | (row < 0) | (row >= self.height)
+        index = row.clamp(0, self.height - 1) * self.width + col.clamp(0, self.width - 1)
+        hit = outside | self.blocked[index]
+        first = hit.to(torch.int8).argmax(-1)  # index of the first True along S
+        distance = self.steps[first]
+        return torch.where(hit.any(-1), distance, torch.full_like(distance, self.range_px))
+
+
+def build_observations(
+    state: CrowdState,
+    rays: RayCaster,
+    metres_per_pixel: float,
+    config: ObservationConfig,
+) -> Tensor:
+    """``[B, N, D]`` float32 observations (module docstring gives the layout); zeros for dead."""
+    b, n = state.n_envs, state.n_agents
+    k = config.n_neighbours
+    mpp = metres_per_pixel
+    own = torch.cat(
+        [
+            state.velocity * mpp,
+            (state.goal - state.position) * mpp,
+            state.time_left.unsqueeze(-1),
+        ],
+        -1,
+    )
+    slots = state.position.new_zeros(b * n, max(k, 1), NEIGHBOUR_FEATURES)
+    if k > 0:
+        pairs = find_neighbours(
+            state.position, state.velocity, state.alive, config.neighbour_radius_m / mpp,
+            math.pi, k,
+        )
+        order, rank = rank_within_agent(pairs, b * n)
+        flat_agent = pairs.flat_agent_index[order]
+        flat_other = pairs.flat_other_index[order]
+        velocity = state.velocity.reshape(b * n, 2)
+        features = torch.cat(
+            [
+                -pairs.offset[order] * mpp,  # p_j - p_n
+                (velocity[flat_other] - velocity[flat_agent]) * mpp,
+                torch.ones_like(pairs.distance[order]).unsqueeze(-1),
+            ],
+            -1,
+        )
+        slots[flat_agent, rank] = features
+    neighbours = slots[:, :k].reshape(b, n, NEIGHBOUR_FEATURES * k)
+    ray_m = rays.cast(state.position) * mpp if config.n_rays else own.new_zeros(b, n, 0)
+    obs = torch.cat([own, neighbours, ray_m], -1)
+    return torch.where(state.alive.unsqueeze(-1), obs, 0.0).to(torch.float32)

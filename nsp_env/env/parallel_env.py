@@ -1,0 +1,290 @@
+"""`CrowdEnv`: the PettingZoo ``ParallelEnv`` edge over the batched `CrowdSimulator`.
+
+Pedestrians walk a scene under NSP-SFM forces (goal attraction with relaxation time tau,
+inter-agent repulsion k_nj, environment repulsion k_env from the map). Some or all of them are
+exposed to the RL code as agents ``ped_<i>``; the others ("background") are driven by the crowd
+model inside the environment. Every agent counts as a real neighbour and collider for every other.
+
+Observation (per agent, flat float32 ``Box``, metres / seconds, world-fixed axes)
+    [0:2] own velocity; [2:4] vector to goal; [4] time to deadline; then K = 8 neighbours x
+    (dx, dy, dvx, dvy, present), nearest first; then 16 ray distances to obstacles
+    (`nsp_env.env.observation` has the exact layout, ``observation_size`` its length).
+Action
+    ``Box(-a_max, a_max, (2,))``: the agent's acceleration (d^2p/dt^2) in m/s^2, world axes
+    (x right, y down the map), a_max = ``CrowdConfig.max_acceleration_mps2`` (5 m/s^2).
+    NaN / infinite / mis-shaped actions raise; finite out-of-bound ones are clipped and
+    reported in ``infos[agent]["action_clipped"]`` (or raise, with action_out_of_bounds="error").
+Reward
+    progress towards the goal (per metre) + collision penalty (per step in contact) + goal
+    bonus, weights in `RewardConfig`.
+Termination / truncation
+    an agent terminates on reaching its goal (within ``goal_radius_m``) and leaves ``agents``;
+    all agents are truncated after ``max_steps`` steps.
+Info (per agent)
+    ``forces``: this step's F_goal, F_col, F_env in m/s^2; ``colliding``, ``arrived``,
+    ``action_clipped``.
+Units
+    the simulation runs in the scene's pixels with dt = 0.4 s, as NSP is trained;
+    ``metadata["metres_per_pixel"]`` converts. ``state()`` is the global state in metres.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from pettingzoo import ParallelEnv
+
+from nsp_env.env.config import CrowdConfig
+from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.physics.parameters import ParameterSource
+from nsp_env.scenes import Scene, load_scene
+
+STATE_FEATURES = 7  # x, y, vx, vy, goal x, goal y, alive
+
+
+class ActionError(ValueError):
+    """An action dict or value is malformed."""
+
+
+def _resolve_learned(learned_agents: int | Sequence[int] | None, n_agents: int) -> np.ndarray:
+    if learned_agents is None:
+        return np.arange(n_agents)
+    if isinstance(learned_agents, (int, np.integer)):
+        if not 0 <= learned_agents <= n_agents:
+            raise ValueError(
+                f"learned_agents={learned_agents} must be between 0 and n_agents={n_agents}"
+            )
+        return np.arange(int(learned_agents))
+    index = np.asarray(sorted(set(int(i) for i in learned_agents)), dtype=np.int64)
+    if index.size and (index.min() < 0 or index.max() >= n_agents):
+        raise ValueError(f"learned_agents indices must lie in [0, {n_agents}), got {index.tolist()}")
+    return index
+
+
+class CrowdEnv(ParallelEnv):
+    """A crowd of pedestrians under NSP-SFM forces, as a PettingZoo ``ParallelEnv``.
+
+    Args:
+        scene: a scene name ("plaza", "corridor", "crossing", "sdd/coupa_0", "eth_ucy/zara2"),
+            a YAML path, or a `Scene`.
+        n_agents: N pedestrians (overrides ``config.n_agents``).
+        learned_agents: which pedestrians RL code controls: None = all, an int k = the first k,
+            or a list of indices; the rest are background agents driven by ``crowd_model``.
+        config: episode configuration; defaults to `CrowdConfig` with ``n_agents``.
+        crowd_model: source of tau, k_nj, k_env (the hand-tuned social force when None).
+        render_mode: None, "rgb_array" or "human".
+        data_root: dataset folder for dataset scenes (else NSP_DATA / ../shared/data).
+    """
+
+    metadata = {
+        "render_modes": ["human", "rgb_array"],
+        "name": "crowd_v0",
+        "is_parallelizable": True,
+        "render_fps": 10,
+    }
+
+    def __init__(
+        self,
+        scene: str | Scene = "plaza",
+        n_agents: int | None = None,
+        learned_agents: int | Sequence[int] | None = None,
+        config: CrowdConfig | None = None,
+        crowd_model: ParameterSource | None = None,
+        render_mode: str | None = None,
+        data_root: str | None = None,
+    ):
+        config = config or CrowdConfig()
+        if n_agents is not None:
+            config = dataclasses.replace(config, n_agents=int(n_agents))
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.scene = load_scene(scene, root=data_root)
+        self.sim = CrowdSimulator(self.scene, config, n_envs=1, crowd_model=crowd_model)
+        self.config = config
+        self.render_mode = render_mode
+        self._learned = _resolve_learned(learned_agents, config.n_agents)
+        self._controlled = torch.zeros(1, config.n_agents, dtype=torch.bool)
+        self._controlled[0, torch.from_numpy(self._learned)] = True
+        self.possible_agents = [f"ped_{i}" for i in self._learned.tolist()]
+        self.agent_name_mapping = dict(zip(self.possible_agents, self._learned.tolist()))
+        self.agents: list[str] = []
+        self.metadata = {
+            **self.metadata,
+            "dt": config.dt,
+            "render_fps": round(1.0 / config.dt * 4),
+            "metres_per_pixel": self.scene.metres_per_pixel,
+            "scene": self.scene.name,
+        }
+        self._viewer = None
+        self._last_outcome = None
+
+    # -- spaces ----------------------------------------------------------------------------
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - spaces are constant per env, as in PettingZoo
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        """Flat float32 observation of one agent (layout in the module docstring)."""
+        self._index(agent)
+        return gymnasium.spaces.Box(-np.inf, np.inf, (self.sim.observation_size,), np.float32)
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        """Acceleration in m/s^2, bounded by ``max_acceleration_mps2``."""
+        self._index(agent)
+        a = self.config.max_acceleration_mps2
+        return gymnasium.spaces.Box(-a, a, (2,), np.float32)
+
+    @property
+    def state_space(self) -> gymnasium.spaces.Box:
+        """Global state: all N pedestrians x (x, y, vx, vy, goal x, goal y, alive), metres."""
+        return gymnasium.spaces.Box(
+            -np.inf, np.inf, (self.config.n_agents * STATE_FEATURES,), np.float32
+        )
+
+    def _index(self, agent: str) -> int:
+        try:
+            return self.agent_name_mapping[agent]
+        except KeyError:
+            raise ActionError(
+                f"unknown agent {agent!r}; this env's agents are ped_<i> for i in "
+                f"{self._learned.tolist()[:10]}{'...' if len(self._learned) > 10 else ''}"
+            ) from None
+
+    # -- episode ---------------------------------------------------------------------------
+    def reset(
+        self, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """Start an episode. ``options`` may give ``positions_px`` and ``goals_px`` ([N, 2])."""
+        options = dict(options or {})
+        unknown = set(options) - {"positions_px", "goals_px"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; known: positions_px, goals_px")
+        self.sim.reset(seed=seed, **options)
+        self.agents = list(self.possible_agents)
+        self._last_outcome = None
+        obs = self.sim.observe()[0].numpy()
+        observations = {a: obs[i] for a, i in self.agent_name_mapping.items()}
+        infos = {a: {} for a in self.agents}
+        return observations, infos
+
+    def _actions_to_tensor(self, actions: Mapping[str, Any]) -> tuple[torch.Tensor, np.ndarray]:
+        unknown = [a for a in actions if a not in self.agent_name_mapping]
+        if unknown:
+            raise ActionError(
+                f"actions given for unknown agents {unknown[:5]}; known agents are "
+                f"{self.possible_agents[:5]}..."
+            )
+        finished = [a for a in actions if a not in self.agents]
+        if finished:
+            raise ActionError(
+                f"actions given for agents that have already terminated or been truncated: "
+                f"{finished[:5]}; act only for env.agents"
+            )
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ActionError(
+                f"no action for live agents {missing[:5]}{'...' if len(missing) > 5 else ''}; "
+                "step() needs one action per agent in env.agents"
+            )
+        n = self.config.n_agents
+        index = np.fromiter((self.agent_name_mapping[a] for a in self.agents), np.int64)
+        try:
+            values = np.stack([np.asarray(actions[a], dtype=np.float64) for a in self.agents])
+        except (ValueError, TypeError) as err:
+            raise ActionError(
+                f"every action must be a length-2 numeric array (acceleration, m/s^2): {err}"
+            ) from None
+        if values.shape != (len(index), 2):
+            raise ActionError(
+                f"every action must have shape (2,) (an acceleration in m/s^2), got actions of "
+                f"shape {values.shape[1:]}"
+            )
+        bad = ~np.isfinite(values).all(1)
+        if bad.any():
+            names = [self.agents[i] for i in np.flatnonzero(bad)[:5]]
+            raise ActionError(f"NaN or infinite actions for agents {names}")
+        a_max = self.config.max_acceleration_mps2
+        clipped = (np.abs(values) > a_max).any(1)
+        if clipped.any() and self.config.action_out_of_bounds == "error":
+            names = [self.agents[i] for i in np.flatnonzero(clipped)[:5]]
+            raise ActionError(f"actions outside [-{a_max}, {a_max}] m/s^2 for agents {names}")
+        values = np.clip(values, -a_max, a_max) / self.scene.metres_per_pixel
+        control = torch.zeros(1, n, 2)
+        control[0, torch.from_numpy(index)] = torch.from_numpy(values).to(torch.float32)
+        clipped_full = np.zeros(n, dtype=bool)
+        clipped_full[index] = clipped
+        return control, clipped_full
+
+    def step(self, actions: Mapping[str, Any]):
+        """One 0.4 s step for every pedestrian; returns the five PettingZoo dicts."""
+        if not self.agents:
+            raise RuntimeError("the episode is over (no live agents); call reset()")
+        control, clipped = self._actions_to_tensor(actions)
+        outcome = self.sim.step(control=control, controlled=self._controlled)
+        self._last_outcome = outcome
+        mpp = self.scene.metres_per_pixel
+        obs = self.sim.observe()[0].numpy()
+        reward = outcome.reward[0].numpy()
+        terminated = outcome.terminated[0].numpy()
+        colliding = outcome.colliding[0].numpy()
+        arrived = outcome.arrived[0].numpy()
+        truncated = bool(outcome.truncated[0])
+        f_goal = (outcome.forces.goal[0] * mpp).numpy()
+        f_col = (outcome.forces.pedestrian[0] * mpp).numpy()
+        f_env = (outcome.forces.environment[0] * mpp).numpy()
+        live = [(a, self.agent_name_mapping[a]) for a in self.agents]
+        observations = {a: obs[i] for a, i in live}
+        rewards = {a: float(reward[i]) for a, i in live}
+        terminations = {a: bool(terminated[i]) for a, i in live}
+        truncations = {a: truncated for a, _ in live}
+        infos = {
+            a: {
+                "forces": {"goal": f_goal[i], "pedestrian": f_col[i], "environment": f_env[i]},
+                "colliding": bool(colliding[i]),
+                "arrived": bool(arrived[i]),
+                "action_clipped": bool(clipped[i]),
+            }
+            for a, i in live
+        }
+        self.agents = [a for a, i in live if not (terminated[i] or truncated)]
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """Global state, ``[N * 7]`` float32: every pedestrian's (x, y, vx, vy, gx, gy, alive), m."""
+        s = self.sim._require_state()
+        mpp = self.scene.metres_per_pixel
+        parts = [s.position[0] * mpp, s.velocity[0] * mpp, s.goal[0] * mpp, s.alive[0, :, None]]
+        return torch.cat([p.to(torch.float32) for p in parts], -1).reshape(-1).numpy()
+
+    # -- rendering -------------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        """An RGB frame of the crowd ("rgb_array"), or show it in a window ("human")."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode=...")
+            return None
+        from nsp_env.render import render_frame
+
+        frame = render_frame(self.scene, **self.sim.render_arrays(learned=self._controlled[0]))
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            from nsp_env.render import HumanViewer
+
+            self._viewer = HumanViewer(title=f"nsp-env: {self.scene.name}")
+        self._viewer.show(frame)
+        return None
+
+    def close(self) -> None:
+        """Release the viewer window, if any."""
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None

@@ -1,0 +1,334 @@
+"""The batched crowd: B environments x N agents stepped as tensors, no dicts.
+
+`CrowdSimulator` owns the scene's physics tables, the crowd model that gives tau, k_nj and k_env,
+the pymunk contact layer and one seeded ``torch.Generator``. The PettingZoo env is a thin edge over
+it; experiments and policies use it directly. Units: pixels and seconds inside (as NSP is trained),
+metres in observations and rewards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nsp_env.env.config import CrowdConfig
+from nsp_env.env.observation import RayCaster, build_observations, observation_size
+from nsp_env.env.spawning import SpawnSampler
+from nsp_env.physics.config import ForceConfig, force_config_for
+from nsp_env.physics.contacts import ContactDetector, ContactLedger, ContactMode
+from nsp_env.physics.environment import ObstacleField
+from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
+from nsp_env.physics.state import CrowdState
+from nsp_env.physics.step import Forces, StepResult, step
+from nsp_env.physics.walls import WallConstraint
+from nsp_env.scenes.scene import Scene
+
+
+@dataclasses.dataclass(frozen=True)
+class StepOutcome:
+    """What one batched step produced, beyond the new state.
+
+    Attributes:
+        reward: ``[B, N]`` per-agent reward (zero for agents that were not alive).
+        arrived: ``[B, N]`` bool, reached the goal this step.
+        terminated: ``[B, N]`` bool, left the episode this step (arrived with on_goal="leave").
+        truncated: ``[B]`` bool, the environment hit its step limit.
+        colliding: ``[B, N]`` bool, the agent's disc overlaps another's after this step.
+        contacts: ``[P, 3]`` int64 (b, i, j) overlapping pairs after this step.
+        forces: the three forces that acted during the step, px/s^2.
+        physics: the raw physics step (neighbour pairs, tau / k, applied acceleration).
+    """
+
+    reward: Tensor
+    arrived: Tensor
+    terminated: Tensor
+    truncated: Tensor
+    colliding: Tensor
+    contacts: Tensor
+    forces: Forces
+    physics: StepResult
+
+
+class CrowdSimulator:
+    """B copies of a scene, N pedestrian slots each, under NSP-SFM forces.
+
+    Args:
+        scene: the scene every environment uses.
+        config: episode configuration (agents, limits, spawning, observations, rewards).
+        n_envs: B, environments stepped together.
+        crowd_model: gives tau, k_nj and k_env; the hand-tuned social force (tau 0.5 s,
+            k_nj 25, k_env 65) when None.
+        force_config: hyperparameters of the forces; the scene's column of spec table 9.6 when None.
+        device: torch device of all tensors.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        config: CrowdConfig | None = None,
+        n_envs: int = 1,
+        crowd_model: ParameterSource | None = None,
+        force_config: ForceConfig | None = None,
+        device: str | torch.device = "cpu",
+    ):
+        self.scene = scene
+        self.config = config or CrowdConfig()
+        self.n_envs = int(n_envs)
+        self.n_agents = self.config.n_agents
+        self.device = torch.device(device)
+        mpp = scene.metres_per_pixel
+        self.metres_per_pixel = mpp
+        cap = self.config.max_desired_speed_mps
+        self.force_config = force_config or force_config_for(
+            scene.hyperparameter_set,
+            dt=self.config.dt,
+            max_desired_speed=None if cap is None else cap / mpp,
+        )
+        if abs(self.force_config.dt - self.config.dt) > 1e-12:
+            raise ValueError(
+                f"force_config.dt = {self.force_config.dt} s differs from config.dt = "
+                f"{self.config.dt} s; set both to the same time step"
+            )
+        self.crowd_model = crowd_model or SOCIAL_FORCE_PRESETS["sf25"]
+        self.radius_px = (
+            scene.agent_radius_px
+            if self.config.agent_radius_m is None
+            else self.config.agent_radius_m / mpp
+        )
+        self.goal_radius_px = self.config.goal_radius_m / mpp
+        self.field = ObstacleField.from_scene(scene, self.device)
+        self.spawner = SpawnSampler(scene, self.device, clearance_px=self.radius_px)
+        self.walls = WallConstraint(scene.obstacle_mask, self.device) if self.config.walls == "solid" else None
+        obs_cfg = self.config.observation
+        self.rays = RayCaster(
+            torch.from_numpy(scene.obstacle_mask).to(self.device),
+            obs_cfg.n_rays,
+            obs_cfg.ray_range_m / mpp,
+        )
+        self.contact_mode = ContactMode(self.config.contact_mode)
+        self.contacts = ContactDetector(self.n_envs, self.n_agents, self.radius_px, self.contact_mode)
+        self.ledger = ContactLedger(self.n_envs, self.n_agents)
+        self.generator = torch.Generator(self.device)
+        self._seeded = False
+        self.state: CrowdState | None = None
+        self.step_count = 0
+        self.last_forces: Forces | None = None
+        self._last_colliding: Tensor | None = None
+
+    # -- properties ------------------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        """Length of one agent's observation vector."""
+        return observation_size(self.config.observation)
+
+    @property
+    def max_acceleration_px(self) -> float:
+        """Action bound, px/s^2."""
+        return self.config.max_acceleration_mps2 / self.metres_per_pixel
+
+    def _require_state(self) -> CrowdState:
+        if self.state is None:
+            raise RuntimeError("call reset() before stepping or observing the crowd")
+        return self.state
+
+    # -- episode ---------------------------------------------------------------------------
+    def seed(self, seed: int | None) -> None:
+        """Seed the simulator's generator; None draws fresh entropy."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1, dtype=np.uint64)[0] >> 1)
+        self.generator.manual_seed(int(seed))
+        self._seeded = True
+
+    def reset(
+        self,
+        seed: int | None = None,
+        positions_px: Tensor | np.ndarray | None = None,
+        goals_px: Tensor | np.ndarray | None = None,
+    ) -> CrowdState:
+        """Start new episodes in all environments.
+
+        Args:
+            seed: seeds the generator; None continues its stream (fresh entropy on first use).
+            positions_px: optional ``[B, N, 2]`` (or ``[N, 2]``, shared) start positions, px.
+            goals_px: optional goals of the same shape, px.
+        """
+        if seed is not None or not self._seeded:
+            self.seed(seed)
+        b, n, g = self.n_envs, self.n_agents, self.generator
+        spawn = self.config.spawn
+        position = self._given(positions_px, "positions_px")
+        if position is None:
+            position = self.spawner.positions(b, n, spawn.separation_radii * self.radius_px, g)
+        goal = self._given(goals_px, "goals_px")
+        if goal is None:
+            goal = self.spawner.goals(
+                position, spawn.min_goal_distance_fraction * self.spawner.diagonal_px,
+                spawn.candidates, g,
+            )
+        velocity, time_left = self._start_motion(position, goal)
+        alive = torch.ones(b, n, dtype=torch.bool, device=self.device)
+        self.state = CrowdState(position, velocity, goal, time_left, alive)
+        self.step_count = 0
+        self.last_forces = None
+        self._last_colliding = None
+        self.ledger.reset()
+        self.crowd_model.reset(self.state)
+        return self.state
+
+    def _given(self, value: Tensor | np.ndarray | None, name: str) -> Tensor | None:
+        if value is None:
+            return None
+        t = torch.as_tensor(np.asarray(value), dtype=torch.float32, device=self.device)
+        if t.shape == (self.n_agents, 2):
+            t = t.expand(self.n_envs, -1, -1).clone()
+        if t.shape != (self.n_envs, self.n_agents, 2):
+            raise ValueError(
+                f"{name} must have shape [N, 2] = [{self.n_agents}, 2] or [B, N, 2] = "
+                f"[{self.n_envs}, {self.n_agents}, 2], got {list(t.shape)}"
+            )
+        if not torch.isfinite(t).all():
+            raise ValueError(f"{name} contains NaN or infinite values")
+        return t
+
+    def _start_motion(self, position: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
+        """Start velocity (towards the goal at a sampled speed) and arrival deadline."""
+        spawn, mpp, g = self.config.spawn, self.metres_per_pixel, self.generator
+        shape = position.shape[:-1]
+        speed = spawn.preferred_speed_mps + spawn.speed_std_mps * torch.randn(
+            shape, generator=g, device=self.device
+        )
+        speed = speed.clamp_min(spawn.min_speed_mps) / mpp  # px/s
+        to_goal = goal - position
+        distance = torch.linalg.vector_norm(to_goal, dim=-1)
+        heading = torch.atan2(to_goal[..., 1], to_goal[..., 0])
+        heading = heading + spawn.heading_jitter_rad * (
+            2 * torch.rand(shape, generator=g, device=self.device) - 1
+        )
+        velocity = speed.unsqueeze(-1) * torch.stack([heading.cos(), heading.sin()], -1)
+        time_left = spawn.deadline_slack * distance / speed
+        return velocity, time_left.clamp_min(self.config.dt)
+
+    # -- stepping --------------------------------------------------------------------------
+    def observe(self) -> Tensor:
+        """``[B, N, D]`` observations of the current state (layout in `nsp_env.env.observation`)."""
+        return build_observations(
+            self._require_state(), self.rays, self.metres_per_pixel, self.config.observation
+        )
+
+    def step(
+        self,
+        control: Tensor | None = None,
+        controlled: Tensor | None = None,
+        alpha: Tensor | None = None,
+    ) -> StepOutcome:
+        """Advance every environment by one step of ``dt``.
+
+        Args:
+            control: optional ``[B, N, 2]`` accelerations, px/s^2, for the ``controlled`` agents
+                (already validated and bounded by the caller).
+            controlled: ``[B, N]`` bool; agents not controlled follow the crowd model's forces.
+            alpha: optional ``[B, N, 2]`` stochastic position term, px (the CVAE's sample).
+        """
+        state = self._require_state()
+        cfg, mpp = self.config, self.metres_per_pixel
+        before = state
+        result = step(
+            state, self.field, self.crowd_model, self.force_config,
+            control=control, controlled=controlled, alpha=alpha,
+        )
+        new = result.state
+        if self.walls is not None:
+            # Two passes settle discs wedged in concave corners.
+            position, velocity = new.position, new.velocity
+            for _ in range(2):
+                position, velocity = self.walls.project(position, velocity, self.radius_px, new.alive)
+            new = new.replace(position=position, velocity=velocity)
+        if self.contact_mode is ContactMode.RESOLVE:
+            position, velocity, contacts = self.contacts.resolve(
+                before.position, new.position, new.velocity, before.alive, cfg.dt
+            )
+            new = new.replace(position=position, velocity=velocity)
+        else:
+            contacts = self.contacts.detect(new.position, new.alive)
+        self.ledger.record(contacts)
+        colliding = torch.zeros_like(new.alive)
+        colliding[contacts[:, 0], contacts[:, 1]] = True
+        colliding[contacts[:, 0], contacts[:, 2]] = True
+
+        dist_before = torch.linalg.vector_norm(before.goal - before.position, dim=-1)
+        dist_after = torch.linalg.vector_norm(new.goal - new.position, dim=-1)
+        arrived = before.alive & (dist_after <= self.goal_radius_px)
+        rw = cfg.reward
+        reward = (
+            rw.progress_per_m * (dist_before - dist_after) * mpp
+            + rw.collision * colliding.to(dist_after.dtype)
+            + rw.goal * arrived.to(dist_after.dtype)
+            + rw.time_per_step
+        )
+        reward = torch.where(before.alive, reward, 0.0)
+
+        if cfg.on_goal == "leave":
+            terminated = arrived
+            new = new.replace(alive=new.alive & ~arrived)
+        else:
+            terminated = torch.zeros_like(arrived)
+            new = self._respawn_goals(new, arrived)
+        self.state = new
+        self.step_count += 1
+        self.last_forces = result.forces
+        self._last_colliding = colliding
+        truncated = torch.full(
+            (self.n_envs,), self.step_count >= cfg.max_steps, dtype=torch.bool, device=self.device
+        )
+        return StepOutcome(
+            reward, arrived, terminated, truncated, colliding, contacts, result.forces, result
+        )
+
+    def _respawn_goals(self, state: CrowdState, arrived: Tensor) -> CrowdState:
+        """on_goal="respawn": agents that arrived get a fresh goal and deadline."""
+        if not bool(arrived.any()):
+            return state
+        spawn = self.config.spawn
+        goal = self.spawner.goals(
+            state.position, spawn.min_goal_distance_fraction * self.spawner.diagonal_px,
+            spawn.candidates, self.generator,
+        )
+        speed = torch.full_like(state.time_left, spawn.preferred_speed_mps / self.metres_per_pixel)
+        time_left = torch.linalg.vector_norm(goal - state.position, dim=-1) / speed
+        mask = arrived.unsqueeze(-1)
+        return state.replace(
+            goal=torch.where(mask, goal, state.goal),
+            time_left=torch.where(arrived, spawn.deadline_slack * time_left, state.time_left),
+        )
+
+    # -- rendering -------------------------------------------------------------------------
+    def render_arrays(self, env_index: int = 0, learned: Tensor | None = None) -> dict:
+        """Keyword arguments for `nsp_env.render.render_frame` describing one environment."""
+        s = self._require_state()
+        arrays = {
+            "position": s.position[env_index].numpy(),
+            "velocity": s.velocity[env_index].numpy(),
+            "goal": s.goal[env_index].numpy(),
+            "alive": s.alive[env_index].numpy(),
+            "radius_px": self.radius_px,
+            "colliding": self.ledger_step_colliding(env_index),
+        }
+        if self.last_forces is not None:
+            f = self.last_forces
+            arrays["forces"] = {
+                "goal": f.goal[env_index].numpy(),
+                "pedestrian": f.pedestrian[env_index].numpy(),
+                "environment": f.environment[env_index].numpy(),
+            }
+        if learned is not None and not bool(learned.all()):
+            arrays["learned"] = learned.numpy()
+        return arrays
+
+    def ledger_step_colliding(self, env_index: int = 0) -> np.ndarray:
+        """``[N]`` bool, agents in contact after the last step."""
+        if self._last_colliding is None:
+            return np.zeros(self.n_agents, dtype=bool)
+        return self._last_colliding[env_index].numpy()

@@ -1,0 +1,112 @@
+"""Where agents start and where they head to, sampled in batch from the scene's regions.
+
+All draws come from the ``torch.Generator`` the caller passes (the env's own), never a global RNG.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from nsp_env.physics.neighbours import find_neighbours
+from nsp_env.scenes.scene import Scene
+
+
+class SpawnError(RuntimeError):
+    """Agents could not be placed as asked."""
+
+
+def _cells(mask: np.ndarray) -> Tensor:
+    rows, cols = np.nonzero(mask)
+    return torch.from_numpy(np.stack([cols, rows], axis=-1).astype(np.float32))
+
+
+class SpawnSampler:
+    """Uniform samples over the walkable cells of a scene's spawn and goal regions (px).
+
+    Goals are preferred in straight-line sight of the start, with ``clearance_px`` to spare:
+    goal attraction pulls along the straight line (NSP has no path planner), so a goal behind a
+    building would pin the agent against its wall.
+    """
+
+    def __init__(
+        self, scene: Scene, device: str | torch.device = "cpu", clearance_px: float = 0.0
+    ):
+        self.scene = scene
+        self.spawn_cells = _cells(scene.spawn_mask).to(device)
+        self.goal_cells = _cells(scene.goal_mask).to(device)
+        self.diagonal_px = math.hypot(scene.width, scene.height)
+        blocked = scene.obstacle_mask.astype(np.uint8)
+        k = int(round(clearance_px))
+        if k > 0:
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+            blocked = cv2.dilate(blocked, kernel)
+        self.blocked = torch.from_numpy(blocked.astype(bool)).reshape(-1).to(device)
+
+    def line_of_sight(self, start: Tensor, end: Tensor, samples: int = 64) -> Tensor:
+        """``[...]`` bool: the segment start -> end crosses no (dilated) obstacle pixel."""
+        t = torch.linspace(0.0, 1.0, samples, device=start.device)
+        points = start.unsqueeze(-2) + (end - start).unsqueeze(-2) * t[:, None]
+        h, w = self.scene.height, self.scene.width
+        col = torch.floor(points[..., 0]).to(torch.int64).clamp(0, w - 1)
+        row = torch.floor(points[..., 1]).to(torch.int64).clamp(0, h - 1)
+        return ~self.blocked[row * w + col].any(-1)
+
+    @staticmethod
+    def _draw(cells: Tensor, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
+        index = torch.randint(len(cells), shape, generator=generator, device=cells.device)
+        jitter = torch.rand((*shape, 2), generator=generator, device=cells.device)
+        return cells[index] + jitter  # a uniform point inside the chosen pixel
+
+    def positions(
+        self,
+        n_envs: int,
+        n_agents: int,
+        separation_px: float,
+        generator: torch.Generator,
+        max_rounds: int = 200,
+    ) -> Tensor:
+        """``[B, N, 2]`` start positions in the spawn region, pairwise >= ``separation_px`` apart."""
+        position = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
+        alive = torch.ones(n_envs, n_agents, dtype=torch.bool, device=position.device)
+        still = torch.zeros_like(position)
+        for _ in range(max_rounds):
+            pairs = find_neighbours(position, still, alive, separation_px, math.pi, n_agents)
+            # Of two agents too close, the one with the larger index is drawn again.
+            later = pairs.agent > pairs.other
+            redo = torch.zeros_like(alive)
+            redo[pairs.env[later], pairs.agent[later]] = True
+            if not bool(redo.any()):
+                return position
+            fresh = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
+            position = torch.where(redo.unsqueeze(-1), fresh, position)
+        raise SpawnError(
+            f"could not place {n_agents} agents {separation_px:.1f} px apart in the spawn region of "
+            f"scene {self.scene.name!r} after {max_rounds} rounds; use fewer agents, a smaller "
+            "SpawnConfig.separation_radii, or a scene with a larger spawn region"
+        )
+
+    def goals(
+        self,
+        start: Tensor,
+        min_distance_px: float,
+        candidates: int,
+        generator: torch.Generator,
+    ) -> Tensor:
+        """``[..., 2]`` goals, one per start, from ``candidates`` draws each. Preference: in sight
+        and at least ``min_distance_px`` away; else the farthest in sight; else the farthest."""
+        lead = start.shape[:-1]
+        draws = self._draw(self.goal_cells, (*lead, candidates), generator)
+        distance = torch.linalg.vector_norm(draws - start.unsqueeze(-2), dim=-1)
+        visible = self.line_of_sight(start.unsqueeze(-2).expand_as(draws), draws)
+        # Score: 2 = visible and far enough (take the first such draw, keeping goals varied),
+        # 1 = visible (take the farthest), 0 = neither (take the farthest).
+        score = visible.to(distance.dtype) * (1 + (distance >= min_distance_px).to(distance.dtype))
+        order = torch.arange(candidates, device=distance.device, dtype=distance.dtype)
+        tiebreak = torch.where(score == 2, -order, distance)
+        choice = (score * (4 * self.diagonal_px + candidates) + tiebreak).argmax(-1)
+        return torch.gather(draws, -2, choice[..., None, None].expand(*lead, 1, 2)).squeeze(-2)

@@ -1,0 +1,195 @@
+"""The neighbourhood Omega_n(t): who repels whom (paper Fig. 4a, spec 2.2).
+
+Agent j is a neighbour of agent n when both are alive, j != n, ||p_n - p_j|| < r_col and j lies
+inside n's view cone, the +-omega sector around n's velocity. A stationary agent has no heading,
+so it sees the full circle (project decision; the NSP code gives it no neighbours at all). Of the
+qualifying agents the nearest ``max_neighbours`` are kept.
+
+The result is *packed*: one row per real (n, j) pair, so the Collision-Network and the force run
+on real pairs only, never on padded slots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+from torch import Tensor
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighbourPairs:
+    """P directed pairs (n <- j): agent ``other`` repels agent ``agent`` in environment ``env``.
+
+    Attributes:
+        env: ``[P]`` int64 environment index b.
+        agent: ``[P]`` int64 index n of the repelled agent.
+        other: ``[P]`` int64 index j of the neighbour.
+        offset: ``[P, 2]`` r_nj = p_n - p_j, px.
+        distance: ``[P]`` ||r_nj||, px.
+    """
+
+    env: Tensor
+    agent: Tensor
+    other: Tensor
+    offset: Tensor
+    distance: Tensor
+
+    def __len__(self) -> int:
+        return int(self.env.shape[0])
+
+    n_agents: int = 0  #: N, agent slots per environment (for flat indices)
+
+    @property
+    def flat_agent_index(self) -> Tensor:
+        """``[P]`` index of the repelled agent in a flattened ``[B * N]`` layout."""
+        return self.env * self.n_agents + self.agent
+
+    @property
+    def flat_other_index(self) -> Tensor:
+        """``[P]`` index of the neighbour in a flattened ``[B * N]`` layout."""
+        return self.env * self.n_agents + self.other
+
+
+def neighbour_mask(
+    position: Tensor,
+    velocity: Tensor,
+    alive: Tensor,
+    r_col: float,
+    omega: float,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Dense candidate test. Returns (mask ``[B, N, N]``, offset r_nj ``[B, N, N, 2]``, d ``[B, N, N]``)."""
+    offset = position[:, :, None, :] - position[:, None, :, :]  # r_nj = p_n - p_j
+    distance = torch.linalg.vector_norm(offset, dim=-1)
+    n = position.shape[1]
+    not_self = ~torch.eye(n, dtype=torch.bool, device=position.device)
+    mask = alive[:, :, None] & alive[:, None, :] & not_self & (distance < r_col)
+    if omega < math.pi:
+        speed = torch.linalg.vector_norm(velocity, dim=-1)  # [B, N]
+        # cos(angle(p_j - p_n, v_n)) > cos(omega), written without a division:
+        # (p_j - p_n) . v_n > cos(omega) * d * |v_n|
+        ahead = -(offset * velocity[:, :, None, :]).sum(-1)
+        in_cone = ahead > math.cos(omega) * distance * speed[:, :, None]
+        stationary = (speed == 0)[:, :, None]
+        mask &= in_cone | stationary
+    return mask, offset, distance
+
+
+def _keep_nearest(mask: Tensor, distance: Tensor, k: int) -> Tensor:
+    """Restrict each row of ``mask`` (last dim = candidates) to its k nearest entries."""
+    if mask.shape[-1] <= k or not bool((mask.sum(-1) > k).any()):
+        return mask
+    masked = torch.where(mask, distance, torch.full_like(distance, math.inf))
+    nearest = masked.topk(k, dim=-1, largest=False).indices
+    return mask & torch.zeros_like(mask).scatter_(-1, nearest, True)
+
+
+def find_neighbours_dense(
+    position: Tensor, velocity: Tensor, alive: Tensor, r_col: float, omega: float,
+    max_neighbours: int,
+) -> NeighbourPairs:
+    """All-pairs search, O(N^2) time and memory: the reference, and fastest for small N."""
+    mask, offset, distance = neighbour_mask(position, velocity, alive, r_col, omega)
+    mask = _keep_nearest(mask, distance, max_neighbours)
+    env, agent, other = mask.nonzero(as_tuple=True)
+    return NeighbourPairs(
+        env=env,
+        agent=agent,
+        other=other,
+        offset=offset[env, agent, other],
+        distance=distance[env, agent, other],
+        n_agents=position.shape[1],
+    )
+
+
+# 3 x 3 block of cells around an agent's own cell.
+_CELL_OFFSETS = [(dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+
+
+def find_neighbours_grid(
+    position: Tensor, velocity: Tensor, alive: Tensor, r_col: float, omega: float,
+    max_neighbours: int,
+) -> NeighbourPairs:
+    """Cell-list search on a grid of r_col cells: O(N M) time and memory, M = max cell load.
+
+    Agents are bucketed into square cells of side r_col (coordinates are clamped into the grid,
+    which keeps any two agents closer than r_col in adjacent cells); each agent then tests only
+    the agents of its 3 x 3 block of cells.
+    """
+    b, n, _ = position.shape
+    device = position.device
+    flat_pos = position.reshape(b * n, 2)
+    flat_vel = velocity.reshape(b * n, 2)
+    flat_alive = alive.reshape(b * n)
+    cell = torch.floor(flat_pos.detach() / r_col).to(torch.int64)
+    origin = cell.amin(0)
+    cell = cell - origin
+    extent = cell.amax(0) + 1  # grid size (GX, GY)
+    gx, gy = int(extent[0]), int(extent[1])
+    env_index = torch.arange(b, device=device).repeat_interleave(n)
+    n_cells = b * gx * gy
+    key = env_index * (gx * gy) + cell[:, 1] * gx + cell[:, 0]
+    key = torch.where(flat_alive, key, n_cells)  # dead agents go to a sentinel bucket
+    order = torch.argsort(key, stable=True)
+    counts = torch.bincount(key, minlength=n_cells + 1)
+    starts = counts.cumsum(0) - counts
+    load = int(counts[:n_cells].max()) if n_cells else 0
+    if load == 0:
+        empty = torch.zeros(0, dtype=torch.int64, device=device)
+        return NeighbourPairs(
+            empty, empty, empty, position.new_zeros(0, 2), position.new_zeros(0), n
+        )
+
+    # Candidate slots [A, 9, M]: the m-th agent of each of the 9 surrounding cells.
+    shift = torch.tensor(_CELL_OFFSETS, dtype=torch.int64, device=device)  # [9, 2]
+    around = cell[:, None, :] + shift[None]  # [A, 9, 2]
+    inside = (around >= 0).all(-1) & (around[..., 0] < gx) & (around[..., 1] < gy)
+    around_key = env_index[:, None] * (gx * gy) + around[..., 1] * gx + around[..., 0]
+    around_key = torch.where(inside, around_key, n_cells)
+    slot = torch.arange(load, device=device)
+    valid = slot[None, None, :] < torch.where(inside, counts[around_key], 0)[..., None]
+    gather_at = (starts[around_key][..., None] + slot).clamp_max(b * n - 1)
+    candidate = order[gather_at].reshape(b * n, 9 * load)  # flat agent index
+    valid = valid.reshape(b * n, 9 * load)
+
+    offset = flat_pos[:, None, :] - flat_pos[candidate]  # r_nj = p_n - p_j, [A, C, 2]
+    distance = torch.linalg.vector_norm(offset, dim=-1)
+    self_index = torch.arange(b * n, device=device)[:, None]
+    mask = valid & flat_alive[:, None] & (candidate != self_index) & (distance < r_col)
+    if omega < math.pi:
+        speed = torch.linalg.vector_norm(flat_vel, dim=-1)[:, None]
+        ahead = -(offset * flat_vel[:, None, :]).sum(-1)
+        mask &= (ahead > math.cos(omega) * distance * speed) | (speed == 0)
+    mask = _keep_nearest(mask, distance, max_neighbours)
+    row, col = mask.nonzero(as_tuple=True)
+    other_flat = candidate[row, col]
+    return NeighbourPairs(
+        env=row // n,
+        agent=row % n,
+        other=other_flat % n,
+        offset=offset[row, col],
+        distance=distance[row, col],
+        n_agents=n,
+    )
+
+
+#: Above this many agents per environment the grid search beats the all-pairs one.
+DENSE_MAX_AGENTS = 256
+
+
+def find_neighbours(
+    position: Tensor,
+    velocity: Tensor,
+    alive: Tensor,
+    r_col: float,
+    omega: float,
+    max_neighbours: int,
+) -> NeighbourPairs:
+    """Omega_n(t) for all agents of all environments, as packed pairs (spec 2.2).
+
+    Dispatches to the all-pairs search for small crowds and the cell-list search for large ones;
+    both give the same pairs (tests check this).
+    """
+    search = find_neighbours_dense if position.shape[1] <= DENSE_MAX_AGENTS else find_neighbours_grid
+    return search(position, velocity, alive, r_col, omega, max_neighbours)

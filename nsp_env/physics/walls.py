@@ -1,0 +1,67 @@
+"""Solid obstacles: keep agents' discs out of obstacle pixels (a non-penetration constraint).
+
+NSP's F_env is a soft, weak repulsion (k_env / d with k_env ~ 65 px^2/s^2): by design it barely
+changes 4.8 s predictions, and it cannot stop a pedestrian who walks straight at a building for a
+minute. An environment whose agents pass through walls is useless for RL or for density
+experiments, so after each step the env projects every disc that penetrates an obstacle back
+onto the free side and removes the velocity component pointing into it (the agent slides along
+the wall). The forces themselves are unchanged; only the impossible part of the motion is
+removed, like a contact constraint. ``CrowdConfig.walls = "none"`` turns this off (pure NSP).
+
+The constraint uses a signed distance field of the map (px, positive in free space, negative
+inside obstacles) and its outward normal, precomputed once per scene.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+
+class WallConstraint:
+    """Signed distance field of a scene's obstacles, and the projection that uses it."""
+
+    def __init__(self, obstacle: np.ndarray, device: str | torch.device = "cpu"):
+        obstacle = np.asarray(obstacle, dtype=bool)
+        free = (~obstacle).astype(np.uint8)
+        # Distance of each free pixel centre to the nearest obstacle pixel, and vice versa.
+        outside = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        inside = cv2.distanceTransform((~free.astype(bool)).astype(np.uint8), cv2.DIST_L2,
+                                       cv2.DIST_MASK_PRECISE)
+        sdf = np.where(obstacle, -inside, outside).astype(np.float32)
+        # Outward normal from a lightly smoothed field (pixel steps make raw gradients jagged).
+        smooth = cv2.GaussianBlur(sdf, (0, 0), sigmaX=1.5)
+        grad_y, grad_x = np.gradient(smooth)
+        normal = np.stack([grad_x, grad_y], -1)
+        norm = np.linalg.norm(normal, axis=-1, keepdims=True)
+        normal = np.where(norm > 1e-6, normal / np.maximum(norm, 1e-6), 0.0).astype(np.float32)
+        self.height, self.width = obstacle.shape
+        self.has_obstacles = bool(obstacle.any())
+        self.sdf = torch.from_numpy(sdf).reshape(-1).to(device)
+        self.normal = torch.from_numpy(normal).reshape(-1, 2).to(device)
+
+    def lookup(self, position: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(signed distance px ``[...]``, outward normal ``[..., 2]``, inside-map ``[...]``)."""
+        col = torch.floor(position[..., 0]).to(torch.int64)
+        row = torch.floor(position[..., 1]).to(torch.int64)
+        inside = (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
+        index = row.clamp(0, self.height - 1) * self.width + col.clamp(0, self.width - 1)
+        return self.sdf[index], self.normal[index], inside
+
+    def project(
+        self, position: Tensor, velocity: Tensor, radius_px: float, alive: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Push discs that overlap obstacles out along the normal; drop inward velocity."""
+        if not self.has_obstacles:
+            return position, velocity
+        sdf, normal, inside = self.lookup(position.detach())
+        depth = (radius_px - sdf).clamp_min(0.0)
+        active = (depth > 0) & inside & alive
+        if not bool(active.any()):
+            return position, velocity
+        push = torch.where(active.unsqueeze(-1), normal * depth.unsqueeze(-1), 0.0)
+        inward = (velocity * normal).sum(-1).clamp_max(0.0)
+        velocity = velocity - torch.where(active, inward, 0.0).unsqueeze(-1) * normal
+        return position + push, velocity

@@ -1,0 +1,16 @@
+"""Rendering: frames of the crowd on its scene, videos, and a live viewer for render_mode="human"."""
+
+from nsp_env.render.draw import FORCE_COLOURS, agent_colours, render_frame
+from nsp_env.render.video import DEFAULT_FPS, VideoWriterError, save_image, write_video
+from nsp_env.render.viewer import HumanViewer
+
+__all__ = [
+    "DEFAULT_FPS",
+    "FORCE_COLOURS",
+    "HumanViewer",
+    "VideoWriterError",
+    "agent_colours",
+    "render_frame",
+    "save_image",
+    "write_video",
+]

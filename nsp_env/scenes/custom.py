@@ -1,0 +1,310 @@
+"""User-drawn scenes: a label PNG described by a small YAML file (format: docs/scenes.md).
+
+Example::
+
+    map: hall.png             # label PNG, path relative to this file
+    metres_per_pixel: 0.04
+    labels:
+      0: {name: floor, terrain: free}
+      1: {name: wall, terrain: obstacle, colour: [90, 90, 90]}
+      2: {name: lawn, terrain: weak}
+    agent_radius_m: 0.25      # or agent_radius_px
+    spawn: boundary           # or a list of [x0, y0, x1, y1] pixel rectangles
+    goals: [[0, 0, 100, 50]]
+
+Every problem raises a `SceneError` that names the file, the problem and the fix.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from nsp_env.scenes.scene import LabelSpec, Scene, SceneError, Terrain, boundary_band
+
+#: Terrain names accepted in a label table.
+TERRAIN_NAMES: dict[str, Terrain] = {
+    "free": Terrain.FREE,
+    "obstacle": Terrain.OBSTACLE,
+    "weak": Terrain.WEAK,
+}
+#: Render colour of a label that gives none, by terrain (same palette as the SDD labels).
+DEFAULT_COLOURS: dict[Terrain, tuple[int, int, int]] = {
+    Terrain.FREE: (212, 204, 188),
+    Terrain.OBSTACLE: (150, 84, 64),
+    Terrain.WEAK: (128, 182, 92),
+}
+#: Columns of spec table 9.6.
+HYPERPARAMETER_SETS: tuple[str, ...] = ("sdd", "eth", "hotel", "univ", "zara1", "zara2")
+#: Width of the "boundary" spawn/goal band when the file gives no boundary_width_px, metres.
+DEFAULT_BOUNDARY_M = 2.4
+#: Default agent radius: the paper's 15 px for SDD-trained parameters, else 0.2 m.
+DEFAULT_AGENT_RADIUS_SDD_PX = 15.0
+DEFAULT_AGENT_RADIUS_M = 0.2
+
+_REQUIRED_KEYS = ("map", "metres_per_pixel", "labels")
+_OPTIONAL_KEYS = (
+    "name",
+    "agent_radius_m",
+    "agent_radius_px",
+    "spawn",
+    "goals",
+    "background",
+    "hyperparameter_set",
+    "boundary_width_px",
+)
+_LABEL_KEYS = ("name", "terrain", "colour", "color")
+_BOUNDARY = "boundary"
+
+
+class _Reporter:
+    """Builds `SceneError`s that start with the scene file's path."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __call__(self, problem: str) -> SceneError:
+        return SceneError(f"scene file {self.path}: {problem}")
+
+
+def _is_number(value: Any) -> bool:
+    # bool is an int subclass; "true" as a scale is a mistake, not 1.
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _positive(data: Mapping[str, Any], key: str, err: _Reporter) -> float:
+    value = data[key]
+    if not _is_number(value) or not math.isfinite(value) or value <= 0:
+        raise err(f"{key} must be a positive number, got {value!r} ({type(value).__name__})")
+    return float(value)
+
+
+def _read_image(path: Path, flags: int, what: str, err: _Reporter) -> np.ndarray:
+    if not path.is_file():
+        raise err(f"{what} {path} not found; fix the path (it is relative to the scene file)")
+    # imdecode of the raw bytes: works for non-ASCII paths and does not print cv2 warnings.
+    image = cv2.imdecode(np.fromfile(path, dtype=np.uint8), flags)
+    if image is None:
+        raise err(f"{what} {path} is not a readable image; save it as a PNG")
+    return image
+
+
+def read_label_png(path: Path, err: _Reporter | None = None) -> np.ndarray:
+    """``[H, W]`` uint8 label values of a label PNG (grey, or colour with equal channels)."""
+    err = err or _Reporter(path)
+    raw = _read_image(path, cv2.IMREAD_UNCHANGED, "map image", err)
+    if raw.ndim == 3:
+        colour = raw[..., :3]  # an alpha channel (e.g. from a paint program) carries no label
+        if not all(np.array_equal(colour[..., 0], colour[..., c]) for c in range(1, 3)):
+            raise err(
+                f"map image {path} has differing colour channels; a label map must be greyscale "
+                "(or colour with R = G = B), one label value per pixel"
+            )
+        raw = colour[..., 0]
+    if not np.issubdtype(raw.dtype, np.integer):
+        raise err(f"map image {path} has {raw.dtype} pixels; save it as an 8-bit PNG")
+    if raw.size and int(raw.max()) > 255:
+        raise err(f"map image {path} has label values above 255; save it as an 8-bit PNG")
+    return raw.astype(np.uint8)
+
+
+def _label_value(key: Any, err: _Reporter) -> int:
+    if isinstance(key, str) and key.strip().isdigit():
+        key = int(key)
+    if not isinstance(key, int) or isinstance(key, bool) or not 0 <= key <= 255:
+        raise err(f"labels: key {key!r} must be a pixel value, an integer 0..255")
+    return key
+
+
+def _label_specs(raw: Any, err: _Reporter) -> dict[int, LabelSpec]:
+    if not isinstance(raw, Mapping) or not raw:
+        raise err(
+            "labels must be a mapping from pixel value to {name, terrain, colour}, "
+            "e.g. labels: {0: {name: floor, terrain: free}}"
+        )
+    specs: dict[int, LabelSpec] = {}
+    for key, entry in raw.items():
+        value = _label_value(key, err)
+        if value in specs:
+            raise err(f"labels: pixel value {value} is declared twice")
+        if isinstance(entry, str):
+            entry = {"terrain": entry}  # shorthand "3: obstacle"
+        if not isinstance(entry, Mapping):
+            raise err(f"labels: entry for {value} must be a mapping {{name, terrain, colour}}")
+        unknown = sorted(set(map(str, entry)) - set(_LABEL_KEYS))
+        if unknown:
+            raise err(f"labels: entry for {value} has unknown keys {unknown}; use {_LABEL_KEYS}")
+        if "terrain" not in entry:
+            raise err(f"labels: entry for {value} needs a terrain ({', '.join(TERRAIN_NAMES)})")
+        terrain_name = entry["terrain"]
+        terrain = TERRAIN_NAMES.get(str(terrain_name).strip().lower())
+        if terrain is None:
+            raise err(
+                f"labels: unknown terrain {terrain_name!r} for value {value}; "
+                f"use one of {', '.join(TERRAIN_NAMES)}"
+            )
+        name = entry.get("name", f"label_{value}")
+        if not isinstance(name, str) or not name:
+            raise err(f"labels: name of value {value} must be a non-empty string")
+        colour = entry.get("colour", entry.get("color", DEFAULT_COLOURS[terrain]))
+        if (
+            not isinstance(colour, (list, tuple))
+            or len(colour) != 3
+            or not all(isinstance(c, int) and not isinstance(c, bool) for c in colour)
+            or not all(0 <= c <= 255 for c in colour)
+        ):
+            raise err(f"labels: colour of value {value} must be [r, g, b] with integers 0..255")
+        specs[value] = LabelSpec(value, name, terrain, (colour[0], colour[1], colour[2]))
+    return specs
+
+
+def _region(raw: Any, key: str, walkable: np.ndarray, band_px: int, err: _Reporter) -> np.ndarray:
+    """The spawn or goal mask of one ``spawn``/``goals`` entry."""
+    height, width = walkable.shape
+    if raw is None or raw == _BOUNDARY:
+        mask = walkable & boundary_band(walkable.shape, band_px)
+        if not mask.any():
+            raise err(
+                f"{key}: 'boundary' has no walkable cell within {band_px} px of the map border; "
+                "open the map at the border, raise boundary_width_px, or give rectangles"
+            )
+        return mask
+    if isinstance(raw, str) or not isinstance(raw, (list, tuple)) or not raw:
+        raise err(
+            f"{key} must be 'boundary' or a list of [x0, y0, x1, y1] pixel rectangles, got {raw!r}"
+        )
+    if len(raw) == 4 and all(_is_number(v) for v in raw):
+        raw = [raw]  # a single rectangle written without the outer list
+    mask = np.zeros_like(walkable)
+    for rect in raw:
+        if (
+            not isinstance(rect, (list, tuple))
+            or len(rect) != 4
+            or not all(_is_number(v) and math.isfinite(v) for v in rect)
+        ):
+            raise err(f"{key}: {rect!r} is not a rectangle [x0, y0, x1, y1] of pixel numbers")
+        x0, y0, x1, y1 = rect
+        if not (x1 > x0 and y1 > y0):
+            raise err(f"{key}: rectangle {list(rect)} needs x0 < x1 and y0 < y1")
+        # Half-open pixel ranges, like the map's own cells: col in [x0, x1), row in [y0, y1).
+        c0, c1 = max(0, math.floor(x0)), min(width, math.ceil(x1))
+        r0, r1 = max(0, math.floor(y0)), min(height, math.ceil(y1))
+        if c0 >= c1 or r0 >= r1:
+            raise err(
+                f"{key}: rectangle {list(rect)} lies outside the {width}x{height} px map; "
+                "coordinates are [x0, y0, x1, y1] in pixels, x = column, y = row"
+            )
+        if not walkable[r0:r1, c0:c1].any():
+            raise err(
+                f"{key}: rectangle {list(rect)} lies entirely on obstacles; "
+                "move it onto walkable cells"
+            )
+        mask[r0:r1, c0:c1] = True
+    return mask & walkable
+
+
+def load_custom_scene(path: str | os.PathLike) -> Scene:
+    """Load a user-drawn scene from its YAML description (see the module docstring)."""
+    path = Path(path).expanduser()
+    err = _Reporter(path)
+    if not path.is_file():
+        raise err("not found; check the path to the scene's .yaml file")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise err(f"is not valid YAML ({exc}); fix the syntax") from exc
+    if not isinstance(data, Mapping):
+        raise err("must hold a mapping with keys map, metres_per_pixel, labels")
+    keys = set(map(str, data))
+    unknown = sorted(keys - set(_REQUIRED_KEYS) - set(_OPTIONAL_KEYS))
+    if unknown:
+        hints = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, _REQUIRED_KEYS + _OPTIONAL_KEYS, n=1)
+            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise err(f"unknown keys {', '.join(hints)}; allowed: {_REQUIRED_KEYS + _OPTIONAL_KEYS}")
+    missing = [k for k in _REQUIRED_KEYS if k not in data]
+    if missing:
+        raise err(f"missing required keys {missing}; add them (see docs/scenes.md)")
+
+    if not isinstance(data["map"], str) or not data["map"]:
+        raise err(f"map must be the path to a label PNG, got {data['map']!r}")
+    map_path = path.parent / data["map"]
+    labels = read_label_png(map_path, err)
+    mpp = _positive(data, "metres_per_pixel", err)
+    specs = _label_specs(data["labels"], err)
+
+    undeclared = sorted({int(v) for v in np.unique(labels)} - set(specs))
+    if undeclared:
+        raise err(
+            f"map image {map_path} has pixel values {undeclared} that labels does not declare; "
+            "add them to labels or repaint those pixels"
+        )
+    lut = np.zeros(256, dtype=bool)
+    for value, spec in specs.items():
+        lut[value] = spec.terrain != Terrain.OBSTACLE
+    walkable = lut[labels]
+    if not walkable.any():
+        raise err("the map has no walkable cell; declare a free or weak label and paint it")
+
+    hyper = data.get("hyperparameter_set", "sdd")
+    if hyper not in HYPERPARAMETER_SETS:
+        raise err(f"hyperparameter_set {hyper!r} is unknown; use one of {HYPERPARAMETER_SETS}")
+
+    if "agent_radius_m" in data and "agent_radius_px" in data:
+        raise err("give agent_radius_m or agent_radius_px, not both")
+    if "agent_radius_px" in data:
+        radius_px = _positive(data, "agent_radius_px", err)
+    elif "agent_radius_m" in data:
+        radius_px = _positive(data, "agent_radius_m", err) / mpp
+    elif hyper == "sdd":
+        radius_px = DEFAULT_AGENT_RADIUS_SDD_PX
+    else:
+        radius_px = DEFAULT_AGENT_RADIUS_M / mpp
+
+    if "boundary_width_px" in data:
+        band_px = _positive(data, "boundary_width_px", err)
+        band_px = max(1, round(band_px))
+    else:
+        band_px = max(1, round(DEFAULT_BOUNDARY_M / mpp))
+    spawn = _region(data.get("spawn"), "spawn", walkable, band_px, err)
+    goals = _region(data.get("goals"), "goals", walkable, band_px, err)
+
+    background = None
+    if data.get("background") is not None:
+        if not isinstance(data["background"], str):
+            raise err(f"background must be an image path, got {data['background']!r}")
+        bg_path = path.parent / data["background"]
+        image = _read_image(bg_path, cv2.IMREAD_COLOR, "background image", err)
+        if image.shape[:2] != labels.shape:
+            raise err(
+                f"background image {bg_path} is {image.shape[1]}x{image.shape[0]} px, the map "
+                f"{labels.shape[1]}x{labels.shape[0]}; resize it to the map"
+            )
+        background = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+    name = data.get("name", f"custom/{path.stem}")
+    if not isinstance(name, str) or not name:
+        raise err(f"name must be a non-empty string, got {name!r}")
+    try:
+        return Scene(
+            name=name,
+            labels=labels,
+            label_specs=specs,
+            metres_per_pixel=mpp,
+            spawn_mask=spawn,
+            goal_mask=goals,
+            agent_radius_px=radius_px,
+            hyperparameter_set=hyper,
+            background=background,
+        )
+    except SceneError as exc:  # anything the checks above missed still names the file
+        raise err(str(exc)) from exc
