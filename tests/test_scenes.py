@@ -53,7 +53,7 @@ def test_builtin_sizes_units_and_entries(name: str, size: tuple[int, int]) -> No
     assert scene.name == name
     assert (scene.width, scene.height) == size
     assert scene.metres_per_pixel == pytest.approx(0.04)
-    assert scene.agent_radius_px == 15.0
+    assert scene.agent_radius_px == 7.5  # 0.3 m
     assert scene.hyperparameter_set == "sdd"
     assert scene.homography is None
     for mask in (scene.spawn_mask, scene.goal_mask):
@@ -104,13 +104,14 @@ def test_corridor_layout() -> None:
     assert scene.label_specs[WALL].terrain == Terrain.OBSTACLE
     interior = obstacle[40:-40, 100:-100]
     assert interior.any()  # pillars
-    cols = np.nonzero(scene.spawn_mask)[1]
+    cols = np.nonzero(scene.goal_mask)[1]
     assert cols.min() == 0 and cols.max() == scene.width - 1
-    assert ((cols < 60) | (cols >= scene.width - 60)).all()
-    np.testing.assert_array_equal(scene.spawn_mask, scene.goal_mask)
-    left = scene.spawn_mask[:, :60].any()
-    right = scene.spawn_mask[:, -60:].any()
-    assert left and right
+    assert ((cols < 60) | (cols >= scene.width - 60)).all()  # goals at the two ends
+    start_cols = np.nonzero(scene.spawn_mask)[1]
+    reach = int(0.3 * scene.width)  # starts fill the outer 30 % at each end
+    assert ((start_cols < reach) | (start_cols >= scene.width - reach)).all()
+    assert (start_cols < 60).any() and (start_cols >= scene.width - 60).any()
+    assert not (scene.spawn_mask & scene.obstacle_mask).any()
 
 
 def test_crossing_layout() -> None:
@@ -119,10 +120,14 @@ def test_crossing_layout() -> None:
     h, w = obstacle.shape
     assert obstacle[0, 0] and obstacle[0, -1] and obstacle[-1, 0] and obstacle[-1, -1]
     assert not obstacle[h // 2, :].any() and not obstacle[:, w // 2].any()
-    spawn = scene.spawn_mask
-    for end in (spawn[:60, :], spawn[-60:, :], spawn[:, :60], spawn[:, -60:]):
+    spawn, goal = scene.spawn_mask, scene.goal_mask
+    for end in (goal[:60, :], goal[-60:, :], goal[:, :60], goal[:, -60:]):
         assert end.any()
-    assert not spawn[60:-60, 60:-60].any()
+    assert not goal[60:-60, 60:-60].any()  # goals at the four corridor mouths
+    for arm in (spawn[:60, :], spawn[-60:, :], spawn[:, :60], spawn[:, -60:]):
+        assert arm.any()
+    core = 240  # starts keep out of the central square, so flows meet there
+    assert not spawn[h // 2 - core : h // 2 + core, w // 2 - core : w // 2 + core].any()
 
 
 # -- SDD --------------------------------------------------------------------------------------

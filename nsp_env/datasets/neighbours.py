@@ -339,8 +339,8 @@ class WindowMatch:
         matched_frames: ``[A]`` int64 how many of the T frames have a table row exactly at the
             agent's position at the recovered time (0 when unmatched).
         rows: ``[A, T]`` int64 the matched table row per frame (-1 where none).
-        reliable: ``[A]`` bool the start was unambiguous on its own (one best candidate with at
-            least ``reliable_frames`` matched frames, consistent with the list order).
+        reliable: ``[A]`` bool the start was unambiguous on its own (a unique best candidate
+            with at least ``reliable_frames`` matched frames).
     """
 
     start_time: np.ndarray
@@ -382,7 +382,6 @@ def _assign_in_list_order(
         w = score[lo:hi].astype(np.float64)
         # Best predecessor with start <= c - min_gap (a new window) ...
         run_max = np.maximum.accumulate(value)
-        run_arg = np.zeros(value.size, np.int64)
         is_new_max = np.ones(value.size, bool)
         is_new_max[1:] = value[1:] > run_max[:-1]
         run_arg = np.maximum.accumulate(np.where(is_new_max, np.arange(value.size), 0))
@@ -437,12 +436,11 @@ def match_windows(
     time, not track, because TrajNet cuts one person into 20-frame segments).
 
     A pedestrian standing still has many equally good candidates. With ``ordered`` (the NSP
-    pickles list their windows in time order, the agents of one window next to each other), the
-    start is resolved from the list order: agents with a unique best candidate scoring at least
-    ``reliable_frames`` anchor the timeline (the longest run of them whose starts do not decrease
-    along the list), and every other agent takes its best candidate between the starts of the
-    anchors before and after it, preferring those two starts themselves. Without ``ordered`` the
-    best score wins, earliest start on ties.
+    pickles list their windows in time order, the agents of one window next to each other, and
+    windows do not overlap) the starts of all agents are chosen together by
+    `_assign_in_list_order`; without it the best score wins, earliest start on ties.
+    ``reliable`` flags agents whose best candidate was unique and matched at least
+    ``reliable_frames`` frames (a diagnostic).
     """
     positions = np.asarray(positions, np.float64)
     n_agents, n_t = positions.shape[:2]
@@ -489,6 +487,13 @@ def match_windows(
     reliable = (n_best == 1) & (best >= reliable_frames)
     if ordered:
         chosen = _assign_in_list_order(cand_agent, cand_start, score, n_agents, n_t)
+        # A window of one agent that matched only partly is weak evidence (NSP windows hold at
+        # least two pedestrians): drop it rather than attach wrong neighbours.
+        ok = chosen >= 0
+        starts = np.where(ok, cand_start[np.maximum(chosen, 0)], -1)
+        u, inv, cnt = np.unique(starts, return_inverse=True, return_counts=True)
+        alone = ok & (cnt[inv] == 1) & (score[np.maximum(chosen, 0)] < n_t)
+        chosen[alone] = -1
     else:
         chosen = first_best
     ok = chosen >= 0

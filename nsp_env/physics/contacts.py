@@ -180,10 +180,11 @@ class ContactDetector:
     ``step`` is pure collision detection. RESOLVE mode uses dynamic bodies (mass 1, no
     rotation, no friction, no restitution) so pymunk's solver enforces non-penetration.
 
-    Pairs are read with ``pymunk.batch.get_space_arbiters`` (one C call per env; ~10x faster
-    than a Python collision callback, see benchmarks/bench_contacts.py). The space keeps
-    arbiters for ``collision_persistence = 1`` step only, so the cached arbiters after a step are
-    exactly the pairs overlapping in that step.
+    Pairs are read with ``pymunk.batch.get_space_arbiters`` (one C call per env, 2-3.5x faster
+    than a Python collision callback for N >= 100, see benchmarks/bench_contacts.py) and mapped
+    back to slots through a sorted body-id table. The space keeps arbiters for
+    ``collision_persistence = 1`` step only, so the cached arbiters after a step are exactly the
+    pairs overlapping in that step. Dead agents are parked far away (and filtered again).
     """
 
     def __init__(

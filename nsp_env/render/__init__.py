@@ -1,4 +1,4 @@
-"""Rendering: frames of the crowd on its scene, videos, and a live viewer for render_mode="human"."""
+"""Rendering: crowd frames on their scene, videos, and a live viewer for render_mode="human"."""
 
 from nsp_env.render.draw import FORCE_COLOURS, agent_colours, render_frame
 from nsp_env.render.video import DEFAULT_FPS, VideoWriterError, save_image, write_video

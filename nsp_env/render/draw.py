@@ -58,6 +58,8 @@ _BASE_CACHE: weakref.WeakKeyDictionary[Scene, dict[tuple[int, int, bool], np.nda
 
 def agent_colours(n: int) -> np.ndarray:
     """``[n, 3]`` uint8 RGB, a stable colour per agent index (golden-ratio hue walk)."""
+    if n <= 0:
+        return np.zeros((0, 3), dtype=np.uint8)
     idx = np.arange(n)
     hue = (idx * 0.618033988749895 + 0.07) % 1.0
     # Alternate saturation/value a little so neighbouring hues are easier to tell apart.
@@ -89,7 +91,7 @@ def _mask(value: Any, name: str, n: int, default: bool) -> np.ndarray:
         return np.full(n, default, dtype=bool)
     arr = _to_numpy(value, name, dtype=bool)
     if arr.shape != (n,):
-        raise ValueError(f"{name} must have shape [N] = [{n}] (one flag per agent), got {arr.shape}")
+        raise ValueError(f"{name} must have shape [N] = [{n}] (a flag per agent), got {arr.shape}")
     return arr
 
 
@@ -132,9 +134,11 @@ def _base_image(scene: Scene, out_w: int, out_h: int, background: bool) -> np.nd
         else:
             base = labels
         if (out_w, out_h) != (scene.width, scene.height):
-            shrink = out_w < scene.width
             # Upscaled label maps keep hard edges; photos and shrunk maps are filtered.
-            interp = cv2.INTER_AREA if shrink else (cv2.INTER_LINEAR if use_bg else cv2.INTER_NEAREST)
+            if out_w < scene.width:
+                interp = cv2.INTER_AREA
+            else:
+                interp = cv2.INTER_LINEAR if use_bg else cv2.INTER_NEAREST
             base = cv2.resize(base, (out_w, out_h), interpolation=interp)
         if use_bg:
             _outline_obstacles(base, scene, out_w, out_h)
@@ -285,9 +289,10 @@ def render_frame(
     ]
     if radius_px is None:
         radius_px = scene.agent_radius_px
-    radius = np.broadcast_to(_to_numpy(radius_px, "radius_px"), (n,)) if n else np.zeros(0)
-    if np.ndim(radius_px) not in (0, 1) or (np.ndim(radius_px) == 1 and len(radius) != n):
-        raise ValueError(f"radius_px must be a scalar or shape [{n}], got {np.shape(radius_px)}")
+    radius = _to_numpy(radius_px, "radius_px")
+    if radius.shape not in ((), (n,)):
+        raise ValueError(f"radius_px must be a scalar or shape [N] = [{n}], got {radius.shape}")
+    radius = np.broadcast_to(radius, (n,))
     if not (np.isfinite(radius).all() and (radius > 0).all()):
         raise ValueError("radius_px must be positive and finite")
     trail_xy = None
@@ -346,18 +351,22 @@ def render_frame(
                 cv2.line(img, a, b, OUTLINE_COLOUR, lw + 2, _AA, _SHIFT)
                 cv2.line(img, a, b, colours[i], lw, _AA, _SHIFT)
 
-    # Discs at their true radius: fill, then outline (red when colliding), then learned marks.
+    # Discs at their true radius: the outline (red when colliding) is centred on it, and the
+    # learned ring lies inside, so the drawn body matches the one used for contacts.
+    disc_lw = np.clip(np.rint(r_out / 8.0), 1, 3).astype(np.int64).tolist()
     for i in idx:
-        c, r = centre[i], r_fixed[i]
+        c, r, t = centre[i], r_fixed[i], disc_lw[i]
         cv2.circle(img, c, r, colours[i], -1, _AA, _SHIFT)
         if learned_m[i]:
-            # A thick white ring just inside the true radius; the fill stays visible inside it.
+            # A thick white ring just inside the outline; the fill stays visible at the centre.
             ring = max(2, round(r_out[i] * 0.3))
-            cv2.circle(img, c, max(_ONE, r - ring * _ONE // 2), LEARNED_COLOUR, ring, _AA, _SHIFT)
+            ring_r = r - (t * _ONE) // 2 - (ring * _ONE) // 2
+            if ring_r > _ONE:
+                cv2.circle(img, c, ring_r, LEARNED_COLOUR, ring, _AA, _SHIFT)
         if colliding_m[i]:
-            cv2.circle(img, c, r, COLLISION_COLOUR, lw + 1, _AA, _SHIFT)
+            cv2.circle(img, c, r, COLLISION_COLOUR, max(2, t + 1), _AA, _SHIFT)
         else:
-            cv2.circle(img, c, r, OUTLINE_COLOUR, lw, _AA, _SHIFT)
+            cv2.circle(img, c, r, OUTLINE_COLOUR, t, _AA, _SHIFT)
 
     if vel is not None:
         tips = _fixed(pos + vel * velocity_arrow_s, sx, sy)

@@ -7,7 +7,7 @@
 * ``crossing``: two perpendicular 9.6 m wide corridors crossing in a 1200 x 1200 px square (48 m);
   agents start and finish at the four corridor ends.
 
-All three use 0.04 m/px, a 15 px agent radius and the "sdd" hyperparameter set. Built scenes are
+All three use 0.04 m/px, a 7.5 px (0.3 m) agent radius and the "sdd" hyperparameter set. Built scenes are
 cached and their arrays are read-only, so every call returns the same shared `Scene`.
 """
 
@@ -21,7 +21,6 @@ import numpy as np
 
 from nsp_env.scenes.scene import LabelSpec, Scene, SceneError, Terrain, boundary_band
 from nsp_env.scenes.sdd import (
-    SDD_AGENT_RADIUS_PX,
     SDD_GRASS,
     SDD_LABELS,
     SDD_ROAD,
@@ -31,6 +30,12 @@ from nsp_env.scenes.sdd import (
 )
 
 BUILTIN_METRES_PER_PIXEL = 0.04
+#: Contact radius of built-in pedestrians, px: 0.3 m, a body's half-width. This is the paper's
+#: "2r = 15 px" SDD variant; SDD scenes themselves keep the paper's main 15 px radius, which was
+#: chosen to absorb bounding-box noise rather than to model a body, and is too large to fit a
+#: dense crowd (200 agents) into a corridor.
+BUILTIN_AGENT_RADIUS_PX = 7.5
+
 #: Spawn/goal band at the map border (plaza) or at the corridor ends, px (2.4 m).
 BUILTIN_ENTRY_BAND_PX = 60
 
@@ -136,7 +141,7 @@ def plaza() -> Scene:
             metres_per_pixel=BUILTIN_METRES_PER_PIXEL,
             spawn_mask=entries,  # Scene keeps only the walkable cells of it
             goal_mask=entries,
-            agent_radius_px=SDD_AGENT_RADIUS_PX,
+            agent_radius_px=BUILTIN_AGENT_RADIUS_PX,
             hyperparameter_set="sdd",
         )
     )
@@ -170,15 +175,19 @@ def corridor() -> Scene:
     for centre in _CORRIDOR_PILLARS:
         cv2.circle(labels, centre, _CORRIDOR_PILLAR_RADIUS, WALL, -1, lineType=_AA)
     ends = _end_bands(labels.shape, axis=1)
+    # Starts fill the outer 30 % at each end so that a dense crowd (200 agents) fits.
+    starts = np.zeros_like(ends)
+    reach = int(0.3 * width)
+    starts[:, :reach] = starts[:, width - reach :] = True
     return _freeze(
         Scene(
             name="corridor",
             labels=labels,
             label_specs=FLOOR_WALL_LABELS,
             metres_per_pixel=BUILTIN_METRES_PER_PIXEL,
-            spawn_mask=ends,
+            spawn_mask=starts,
             goal_mask=ends,
-            agent_radius_px=SDD_AGENT_RADIUS_PX,
+            agent_radius_px=BUILTIN_AGENT_RADIUS_PX,
             hyperparameter_set="sdd",
         )
     )
@@ -198,15 +207,20 @@ def crossing() -> Scene:
     labels[height // 2 - half : height // 2 + half, :] = FLOOR
     labels[:, width // 2 - half : width // 2 + half] = FLOOR
     ends = boundary_band(labels.shape, BUILTIN_ENTRY_BAND_PX)
+    # Starts fill the four arms outside the central square (a dense crowd must fit), so the
+    # flows meet in the middle; only the corridor floor of the mask is kept by Scene.
+    starts = np.ones_like(ends)
+    core = _CROSSING_CORRIDOR_PX
+    starts[height // 2 - core : height // 2 + core, width // 2 - core : width // 2 + core] = False
     return _freeze(
         Scene(
             name="crossing",
             labels=labels,
             label_specs=FLOOR_WALL_LABELS,
             metres_per_pixel=BUILTIN_METRES_PER_PIXEL,
-            spawn_mask=ends,  # only the four corridor mouths are walkable in the band
+            spawn_mask=starts,
             goal_mask=ends,
-            agent_radius_px=SDD_AGENT_RADIUS_PX,
+            agent_radius_px=BUILTIN_AGENT_RADIUS_PX,
             hyperparameter_set="sdd",
         )
     )
