@@ -117,6 +117,18 @@ def test_dead_agents_not_drawn(scene: Scene) -> None:
     assert _close(_pixel(img, 200 - 10, 120, 1), tuple(agent_colours(2)[1]))
     none = render_frame(scene, pos, alive=np.zeros(2, bool), **kw)
     np.testing.assert_array_equal(none, render_frame(scene, np.zeros((0, 2))))
+    # Unknown goals and NaN arrows are skipped, not drawn to the origin.
+    bad = render_frame(
+        scene,
+        pos[:1],
+        goal=np.full((1, 2), np.nan),
+        velocity=np.full((1, 2), np.nan),
+        forces={"goal": np.full((1, 2), np.nan)},
+    )
+    alone = render_frame(
+        scene, pos[:1], velocity=np.zeros((1, 2)), forces={"goal": np.zeros((1, 2))}
+    )
+    np.testing.assert_array_equal(bad, alone)
     # A non-finite position counts as dead rather than crashing the renderer.
     nan = render_frame(scene, np.array([[np.nan, np.nan]]), velocity=np.zeros((1, 2)))
     np.testing.assert_array_equal(nan, render_frame(scene, np.zeros((0, 2))))

@@ -94,7 +94,11 @@ def _window_outliers(
     px/s^2) of the predicted pedestrians and of the pedestrian context tracks inside the window.
     """
     n_win = start_time.size
-    ped = table.label == PEDESTRIAN
+    import os
+    if os.environ.get('PREDONLY'):
+        ped = np.zeros(len(table), bool); ped[agent_rows.ravel()] = True
+    else:
+        ped = table.label == PEDESTRIAN
     rows = np.nonzero(ped)[0]
     t = table.time[rows]
     # Window of each pedestrian row: windows do not overlap (stride = length), so one lookup.

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -45,6 +46,7 @@ from nsp_env.env.simulator import CrowdSimulator
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
 
+RESET_OPTIONS = ("positions_px", "goals_px")
 STATE_FEATURES = 7  # x, y, vx, vy, goal x, goal y, alive
 
 
@@ -163,10 +165,14 @@ class CrowdEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """Start an episode. ``options`` may give ``positions_px`` and ``goals_px`` ([N, 2])."""
         options = dict(options or {})
-        unknown = set(options) - {"positions_px", "goals_px"}
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; known: positions_px, goals_px")
-        self.sim.reset(seed=seed, **options)
+            # PettingZoo's own API test passes arbitrary options, so they are ignored, loudly.
+            warnings.warn(
+                f"ignoring unknown reset options {unknown}; known: {', '.join(RESET_OPTIONS)}",
+                stacklevel=2,
+            )
+        self.sim.reset(seed=seed, **{k: options[k] for k in RESET_OPTIONS if k in options})
         self.agents = list(self.possible_agents)
         self._last_outcome = None
         obs = self.sim.observe()[0].numpy()
@@ -195,17 +201,22 @@ class CrowdEnv(ParallelEnv):
             )
         n = self.config.n_agents
         index = np.fromiter((self.agent_name_mapping[a] for a in self.agents), np.int64)
-        try:
-            values = np.stack([np.asarray(actions[a], dtype=np.float64) for a in self.agents])
-        except (ValueError, TypeError) as err:
-            raise ActionError(
-                f"every action must be a length-2 numeric array (acceleration, m/s^2): {err}"
-            ) from None
-        if values.shape != (len(index), 2):
-            raise ActionError(
-                f"every action must have shape (2,) (an acceleration in m/s^2), got actions of "
-                f"shape {values.shape[1:]}"
-            )
+        rows = []
+        for agent in self.agents:
+            try:
+                row = np.asarray(actions[agent], dtype=np.float64)
+            except (ValueError, TypeError):
+                raise ActionError(
+                    f"action for {agent} is not numeric ({actions[agent]!r}); expected a "
+                    "length-2 numeric array (acceleration, m/s^2)"
+                ) from None
+            if row.shape != (2,):
+                raise ActionError(
+                    f"action for {agent} has shape {row.shape}; expected shape (2,) "
+                    "(an acceleration in m/s^2)"
+                )
+            rows.append(row)
+        values = np.stack(rows) if rows else np.zeros((0, 2))
         bad = ~np.isfinite(values).all(1)
         if bad.any():
             names = [self.agents[i] for i in np.flatnonzero(bad)[:5]]

@@ -43,6 +43,10 @@ class SpawnSampler:
         blocked = scene.obstacle_mask.astype(np.uint8)
         k = int(round(clearance_px))
         if k > 0:
+            # Obstacles narrower than a few bodies (trees, pillars) are walked around by sliding
+            # along them; only larger ones (buildings) must not stand between start and goal.
+            small = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (8 * k + 1, 8 * k + 1))
+            blocked = cv2.morphologyEx(blocked, cv2.MORPH_OPEN, small)
             kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
             blocked = cv2.dilate(blocked, kernel)
         self.blocked = torch.from_numpy(blocked.astype(bool)).reshape(-1).to(device)

@@ -16,7 +16,7 @@ with ``M`` the number of distinct colliding pairs among the ``N`` agents conside
 
 Exactness: pymunk only proposes candidate pairs (its circles are inflated by
 ``CANDIDATE_MARGIN_PX`` so that rounding can never drop a true pair); the final predicate
-``d^2 < (r_i + r_j)^2`` is evaluated in float64 torch with the very same operations as the
+``d^2 < (r_i + r_j)^2`` is then evaluated in float64 with the very same operations as the
 brute force, so both return bit-identical results. Touching discs (distance exactly
 ``r_i + r_j``) are not in contact.
 """

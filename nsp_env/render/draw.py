@@ -306,6 +306,8 @@ def render_frame(
     img = _base_image(scene, out_w, out_h, background)
 
     idx = np.flatnonzero(alive_m)
+    # Agents whose goal is unknown (NaN) get no cross or line rather than one to the origin.
+    goal_idx = idx if goal_xy is None else idx[np.isfinite(goal_xy[idx]).all(axis=1)]
     colours = [tuple(c) for c in agent_colours(n).tolist()]
     r_out = radius * s
     typical_r = float(np.median(r_out[idx])) if idx.size else scene.agent_radius_px * s
@@ -318,10 +320,10 @@ def render_frame(
 
     # Faint layers (goal lines fainter than trails), each blended once so they never hide the
     # agents and cost one full-image blend however many agents there are.
-    if goal_xy is not None and idx.size:
+    if goal_xy is not None and goal_idx.size:
         overlay = img.copy()
         goal_fixed = _fixed(goal_xy, sx, sy)
-        for i in idx:
+        for i in goal_idx:
             cv2.line(overlay, centre[i], goal_fixed[i], colours[i], 1, _AA, _SHIFT)
         cv2.addWeighted(overlay, GOAL_LINE_ALPHA, img, 1.0 - GOAL_LINE_ALPHA, 0.0, dst=img)
     if trail_xy is not None and trail_xy.shape[0] >= 1 and idx.size:
@@ -334,9 +336,10 @@ def render_frame(
             ok = np.concatenate([finite[:, i], [True]])
             breaks = np.flatnonzero(np.diff(ok.astype(np.int8)) != 0) + 1
             runs = [
-                p for p, k in zip(np.split(pts, breaks), np.split(ok, breaks), strict=True)
+                p
+                for p, k in zip(np.split(pts, breaks), np.split(ok, breaks), strict=True)
                 if k[0] and len(p) >= 2
-            ]  # fmt: skip
+            ]
             if runs:
                 cv2.polylines(overlay, runs, False, colours[i], lw, _AA, _SHIFT)
         cv2.addWeighted(overlay, TRAIL_ALPHA, img, 1.0 - TRAIL_ALPHA, 0.0, dst=img)
@@ -344,10 +347,12 @@ def render_frame(
     if goal_xy is not None:
         goal_fixed = _fixed(goal_xy, sx, sy)
         arm = round(max(3.0, 0.45 * typical_r) * _ONE)
-        for i in idx:
+        for i in goal_idx:
             gx, gy = goal_fixed[i]
-            for a, b in (([gx - arm, gy - arm], [gx + arm, gy + arm]),
-                         ([gx - arm, gy + arm], [gx + arm, gy - arm])):  # fmt: skip
+            for a, b in (
+                ([gx - arm, gy - arm], [gx + arm, gy + arm]),
+                ([gx - arm, gy + arm], [gx + arm, gy - arm]),
+            ):
                 cv2.line(img, a, b, OUTLINE_COLOUR, lw + 2, _AA, _SHIFT)
                 cv2.line(img, a, b, colours[i], lw, _AA, _SHIFT)
 
@@ -369,7 +374,7 @@ def render_frame(
             cv2.circle(img, c, r, OUTLINE_COLOUR, t, _AA, _SHIFT)
 
     if vel is not None:
-        tips = _fixed(pos + vel * velocity_arrow_s, sx, sy)
+        tips = _fixed(pos + np.nan_to_num(vel) * velocity_arrow_s, sx, sy)
         for i in idx:
             _arrow(img, centre[i], tips[i], VELOCITY_COLOUR, OUTLINE_COLOUR, arrow_lw, tip_px)
 

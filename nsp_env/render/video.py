@@ -11,7 +11,7 @@ import contextlib
 import itertools
 import math
 import os
-import tempfile
+import uuid
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -61,11 +61,9 @@ def _checked(frames: Iterable[np.ndarray]) -> tuple[np.ndarray, Iterator[np.ndar
 def _atomic_path(path: Path) -> Iterator[Path]:
     """A temp path next to ``path`` (same suffix, so writers pick the format); moved on success."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".partial{path.suffix}", dir=path.parent
-    )
-    os.close(fd)
-    tmp = Path(tmp_name)
+    # A unique name the writer creates itself (unlike mkstemp's 0600 file, the result gets the
+    # usual umask permissions); same suffix so the writers choose the right format.
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}-{uuid.uuid4().hex[:8]}.partial{path.suffix}")
     try:
         yield tmp
         if not tmp.is_file() or tmp.stat().st_size == 0:
@@ -75,8 +73,9 @@ def _atomic_path(path: Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
-def _write_cv2(frames: Iterator[np.ndarray], first: np.ndarray, tmp: Path, fourcc: str,
-               fps: float) -> bool:  # fmt: skip
+def _write_cv2(
+    frames: Iterator[np.ndarray], first: np.ndarray, tmp: Path, fourcc: str, fps: float
+) -> bool:
     """Stream frames through cv2.VideoWriter; False if the writer cannot be opened."""
     h, w = first.shape[:2]
     writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
@@ -91,8 +90,9 @@ def _write_cv2(frames: Iterator[np.ndarray], first: np.ndarray, tmp: Path, fourc
     return True
 
 
-def _write_imageio_ffmpeg(frames: Iterator[np.ndarray], first: np.ndarray, tmp: Path,
-                          fps: float) -> None:  # fmt: skip
+def _write_imageio_ffmpeg(
+    frames: Iterator[np.ndarray], first: np.ndarray, tmp: Path, fps: float
+) -> None:
     """H.264 mp4 through imageio-ffmpeg's bundled ffmpeg (fallback when cv2 has no mp4 writer)."""
     try:
         import imageio_ffmpeg
@@ -103,9 +103,15 @@ def _write_imageio_ffmpeg(frames: Iterator[np.ndarray], first: np.ndarray, tmp: 
         ) from exc
     h, w = first.shape[:2]
     gen = imageio_ffmpeg.write_frames(
-        str(tmp), (w, h), fps=fps, codec="libx264", pix_fmt_in="rgb24",
-        pix_fmt_out="yuv420p", macro_block_size=1, quality=7,
-    )  # fmt: skip
+        str(tmp),
+        (w, h),
+        fps=fps,
+        codec="libx264",
+        pix_fmt_in="rgb24",
+        pix_fmt_out="yuv420p",
+        macro_block_size=1,
+        quality=7,
+    )
     gen.send(None)
     try:
         for frame in frames:
