@@ -6,4 +6,12 @@ from nsp_env.scenes import Scene, load_scene
 
 __version__ = "0.1.0"
 
-__all__ = ["CrowdConfig", "CrowdEnv", "CrowdSimulator", "Scene", "__version__", "crowd_v0", "load_scene"]
+__all__ = [
+    "CrowdConfig",
+    "CrowdEnv",
+    "CrowdSimulator",
+    "Scene",
+    "__version__",
+    "crowd_v0",
+    "load_scene",
+]

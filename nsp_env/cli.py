@@ -32,13 +32,19 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scene", default="plaza", help="scene name or YAML path (default: plaza)")
     p.add_argument("--agents", type=_positive_int, default=100, help="number of pedestrians")
-    p.add_argument("--steps", type=_positive_int, default=150, help="steps of 0.4 s (default 150 = 60 s)")
+    p.add_argument(
+        "--steps", type=_positive_int, default=150, help="steps of 0.4 s (default 150 = 60 s)"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--model", default="sf25", choices=["sf25", "sf50"], help="crowd model")
     p.add_argument("--out", type=Path, default=Path("nsp_env_demo"), help="output folder")
     p.add_argument("--no-video", action="store_true", help="skip rendering the video")
-    p.add_argument("--contact-mode", choices=["sense", "resolve"], default="sense",
-                   help="pymunk contacts: only detect, or also resolve overlaps")
+    p.add_argument(
+        "--contact-mode",
+        choices=["sense", "resolve"],
+        default="sense",
+        help="pymunk contacts: only detect, or also resolve overlaps",
+    )
     p.set_defaults(func=_run_demo)
 
 
@@ -90,15 +96,23 @@ def _run_demo(args: argparse.Namespace) -> int:
         video = write_video(rollout.frames, args.out / "demo.mp4", fps=10)
         summary["video"] = str(video)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"scene {scene.name}: {args.agents} agents, {summary['steps']} steps of {config.dt} s, "
-          f"model {args.model}")
-    print(f"collision rate (whole run, 2r = {two_r:.0f} px): "
-          f"{100 * summary['collision_rate_episode']:.2f} %  "
-          f"({summary['colliding_pairs_episode']} of {args.agents * (args.agents - 1) // 2} pairs)")
-    print(f"collision rate (mean over 4.8 s windows): "
-          f"{100 * summary['collision_rate_4.8s_windows_mean']:.3f} %")
-    print(f"goal success: {100 * summary['goal_success']:.1f} %, "
-          f"mean time to goal {summary['mean_time_to_goal_s']:.1f} s")
+    print(
+        f"scene {scene.name}: {args.agents} agents, {summary['steps']} steps of {config.dt} s, "
+        f"model {args.model}"
+    )
+    print(
+        f"collision rate (whole run, 2r = {two_r:.0f} px): "
+        f"{100 * summary['collision_rate_episode']:.2f} %  "
+        f"({summary['colliding_pairs_episode']} of {args.agents * (args.agents - 1) // 2} pairs)"
+    )
+    print(
+        f"collision rate (mean over 4.8 s windows): "
+        f"{100 * summary['collision_rate_4.8s_windows_mean']:.3f} %"
+    )
+    print(
+        f"goal success: {100 * summary['goal_success']:.1f} %, "
+        f"mean time to goal {summary['mean_time_to_goal_s']:.1f} s"
+    )
     if "video" in summary:
         print(f"video: {summary['video']}")
     print(f"summary: {args.out / 'summary.json'}")
@@ -106,10 +120,17 @@ def _run_demo(args: argparse.Namespace) -> int:
 
 
 def _add_scenes(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("scenes", help="list the scenes that can be loaded",
-                       description="List built-in scenes and those found in the dataset folder.")
-    p.add_argument("--render", type=Path, default=None,
-                   help="also save a PNG of each built-in scene into this folder")
+    p = sub.add_parser(
+        "scenes",
+        help="list the scenes that can be loaded",
+        description="List built-in scenes and those found in the dataset folder.",
+    )
+    p.add_argument(
+        "--render",
+        type=Path,
+        default=None,
+        help="also save a PNG of each built-in scene into this folder",
+    )
     p.set_defaults(func=_run_scenes)
 
 
@@ -135,8 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="nsp-env",
         description="A crowd environment driven by Neural Social Physics (NSP-SFM).",
     )
-    parser.add_argument("--threads", type=_positive_int, default=2,
-                        help="torch CPU threads (default 2)")
+    parser.add_argument(
+        "--threads", type=_positive_int, default=2, help="torch CPU threads (default 2)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _add_demo(sub)

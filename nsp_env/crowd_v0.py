@@ -1,7 +1,7 @@
 """Versioned public entry point, as in PettingZoo's ``pistonball_v6``.
 
-    from nsp_env import crowd_v0
-    env = crowd_v0.parallel_env(scene="plaza", n_agents=100, render_mode="rgb_array")
+from nsp_env import crowd_v0
+env = crowd_v0.parallel_env(scene="plaza", n_agents=100, render_mode="rgb_array")
 """
 
 from __future__ import annotations

@@ -9,13 +9,19 @@ with ``lost == 1`` are dropped; every class is kept (non-pedestrians are context
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
 import numpy as np
 
 from nsp_env.datasets.errors import DatasetError, require_dir
-from nsp_env.datasets.neighbours import AgentTable, build_neighbours, windows_from_table
+from nsp_env.datasets.neighbours import (
+    AgentTable,
+    TableWindows,
+    build_neighbours,
+    windows_from_table,
+)
 from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
 from nsp_env.datasets.trajnet import SDD_FRAME_STEP
 from nsp_env.datasets.windows import DT, PEDESTRIAN, SDD_CLASSES, WINDOW_LEN, WindowBatch
@@ -85,93 +91,112 @@ def load_raw_table(video: str, root: str | os.PathLike | None = None) -> AgentTa
     return read_raw_file(raw_dir(root) / f"{video}.txt", video)
 
 
-def _window_outliers(
-    table: AgentTable, start_time: np.ndarray, agent_window: np.ndarray, agent_rows: np.ndarray
-) -> np.ndarray:
+def _window_outliers(table: AgentTable, start_time: np.ndarray) -> np.ndarray:
     """``[W]`` bool: the window fails the speed / acceleration filter (spec 1.4).
 
-    Speeds and accelerations are backward differences over consecutive present steps (px/s,
-    px/s^2) of the predicted pedestrians and of the pedestrian context tracks inside the window.
+    Over every pedestrian track inside the window (predicted or context): speeds are backward
+    differences between rows one step apart (px/s), accelerations differences of two such
+    consecutive velocities (px/s^2). A window goes when its maximum speed is > 300 px/s, or in
+    (100, 300] with a maximum acceleration > 150 px/s^2. Steps next to an absent frame give no
+    velocity (rather than a jump from 0), which is what reproduces the released windows.
     """
     n_win = start_time.size
-    import os
-    if os.environ.get('PREDONLY'):
-        ped = np.zeros(len(table), bool); ped[agent_rows.ravel()] = True
-    else:
-        ped = table.label == PEDESTRIAN
-    rows = np.nonzero(ped)[0]
+    rows = np.nonzero(table.label == PEDESTRIAN)[0]
     t = table.time[rows]
-    # Window of each pedestrian row: windows do not overlap (stride = length), so one lookup.
+    # Window of each pedestrian row: windows do not overlap (stride >= length), so one lookup.
     w = np.searchsorted(start_time, t, side="right") - 1
     inside = (w >= 0) & (t < start_time[np.maximum(w, 0)] + WINDOW_LEN)
     rows, w = rows[inside], w[inside]
     trk, tt, xy = table.track[rows], table.time[rows], table.xy[rows]
-    # Consecutive rows of one track one step apart inside one window give a velocity.
+    # Rows are sorted by (track, time): consecutive rows one step apart give a velocity.
     same = (trk[1:] == trk[:-1]) & (tt[1:] == tt[:-1] + 1) & (w[1:] == w[:-1])
     v = (xy[1:] - xy[:-1]) / DT
     speed = np.where(same, np.linalg.norm(v, axis=1), 0.0)
-    same2 = same[1:] & same[:-1]
-    acc = np.where(same2, np.linalg.norm(v[1:] - v[:-1], axis=1) / DT, 0.0)
+    both = same[1:] & same[:-1]
+    acc = np.where(both, np.linalg.norm(v[1:] - v[:-1], axis=1) / DT, 0.0)
     max_speed = np.zeros(n_win)
     np.maximum.at(max_speed, w[1:], speed)
     max_acc = np.zeros(n_win)
     np.maximum.at(max_acc, w[2:], acc)
-    del agent_window, agent_rows
     return (max_speed > MAX_SPEED) | ((max_speed > SLOW_SPEED) & (max_acc > MAX_ACCEL))
+
+
+def rank_table(table: AgentTable) -> tuple[AgentTable, np.ndarray]:
+    """The table with ``time`` replaced by the rank of its step among the video's distinct steps.
+
+    The official preprocessing windows the list of distinct kept frames (stride 20), so a stretch
+    where nobody is annotated does not shift later windows off its grid; this reproduces its
+    window starts exactly. Returns the new table and ``[R']`` the real time step of every rank.
+    """
+    steps, rank = np.unique(table.time, return_inverse=True)
+    return dataclasses.replace(table, time=rank.astype(np.int64)), steps
 
 
 def raw_windows(
     table: AgentTable,
     stride: int = WINDOW_LEN,
-    phase: int = 0,
     min_pedestrians: int = 2,
     outlier_filter: bool = True,
     with_neighbours: bool = True,
+    grid: str = "rank",
 ) -> WindowBatch:
     """Spec 1.4 windows of one raw video (pixels).
 
-    Windows of 20 steps start every ``stride`` steps at times ``phase + k * stride``; predicted
-    agents are pedestrian tracks present at all 20 steps; windows need ``min_pedestrians`` of
-    them; ``outlier_filter`` drops windows over the speed / acceleration limits. Every other
-    row at each frame (any class, complete or not) is a context neighbour.
+    Args:
+        table: the video (`read_raw_file`).
+        stride: steps between window starts (20: non-overlapping, the official choice).
+        min_pedestrians: windows need this many pedestrian tracks present at all 20 steps
+            (spec 1.4 keeps >= 2); those are the predicted agents.
+        outlier_filter: drop windows over the speed / acceleration limits (`_window_outliers`).
+        with_neighbours: build the packed neighbours: the other predicted pedestrians and every
+            other row (any class, complete or not) at each frame.
+        grid: ``"rank"`` windows the video's distinct annotated 2.5 fps frames like the official
+            script (on the shipped videos this reproduces 438 of the 441 released pedestrians,
+            see the project notes); ``"time"`` windows contiguous 0.4 s steps from the first
+            annotated one.
     """
-    if len(table) == 0:
+    if grid == "rank":
+        work, steps = rank_table(table)
+    elif grid == "time":
+        work, steps = table, None
+    else:
+        raise ValueError(f"grid must be 'rank' or 'time', got {grid!r}")
+    if outlier_filter and stride < WINDOW_LEN:
+        raise ValueError("the outlier filter assumes non-overlapping windows (stride >= 20)")
+    if len(work) == 0:
         starts = np.zeros(0, np.int64)
     else:
-        t0 = int(table.time.min())
-        first = phase + ((t0 - phase) // stride) * stride
-        starts = np.arange(first, int(table.time.max()) + 1, stride, dtype=np.int64)
-    win = windows_from_table(table, starts, WINDOW_LEN, PEDESTRIAN, min_pedestrians)
+        starts = np.arange(int(work.time.min()), int(work.time.max()) + 1, stride, dtype=np.int64)
+    win = windows_from_table(work, starts, WINDOW_LEN, PEDESTRIAN, min_pedestrians)
     if outlier_filter and win.start_time.size:
-        if stride < WINDOW_LEN:
-            raise ValueError("the outlier filter assumes non-overlapping windows (stride >= 20)")
-        bad = _window_outliers(table, win.start_time, win.agent_window, win.agent_rows)
+        bad = _window_outliers(work, win.start_time)
         keep_agent = ~bad[win.agent_window]
         new_id = np.cumsum(~bad) - 1
-        win = type(win)(
+        win = TableWindows(
             start_time=win.start_time[~bad],
             agent_window=new_id[win.agent_window[keep_agent]],
             agent_track=win.agent_track[keep_agent],
             agent_rows=win.agent_rows[keep_agent],
         )
-    pos = table.xy[win.agent_rows]
+    pos = work.xy[win.agent_rows]
     nb = None
     if with_neighbours:
         nb = build_neighbours(
-            table,
+            work,
             win.start_time,
             win.agent_window,
             pos,
             exclude_window=win.agent_window,
             exclude_track=win.agent_track,
         )
+    start_step = win.start_time if steps is None else steps[win.start_time]
     return WindowBatch.from_numpy(
         positions=pos,
         units="px",
         scene_names=[table.video],
         scene_index=np.zeros(len(pos), np.int64),
         window_id=win.agent_window,
-        start_frame=win.start_time[win.agent_window] * table.frame_step,
+        start_frame=start_step[win.agent_window] * table.frame_step,
         track_id=win.agent_track,
         has_neighbours=np.full(len(pos), with_neighbours),
         neighbours=nb,
@@ -186,8 +211,8 @@ def load_sdd_raw(
 ) -> WindowBatch:
     """Spec 1.4 windows of the raw videos (all shipped ones by default), pixels.
 
-    ``kwargs`` go to `raw_windows` (stride, phase, min_pedestrians, outlier_filter,
-    with_neighbours).
+    ``kwargs`` go to `raw_windows` (stride, min_pedestrians, outlier_filter,
+    with_neighbours, grid).
     """
     names = videos if videos is not None else raw_videos(root)
     return WindowBatch.concat([raw_windows(load_raw_table(v, root), **kwargs) for v in names])

@@ -114,7 +114,9 @@ class CrowdConfig:
                 f"action_out_of_bounds must be 'clip' or 'error', got {self.action_out_of_bounds!r}"
             )
         if self.contact_mode not in ("sense", "resolve"):
-            raise ValueError(f"contact_mode must be 'sense' or 'resolve', got {self.contact_mode!r}")
+            raise ValueError(
+                f"contact_mode must be 'sense' or 'resolve', got {self.contact_mode!r}"
+            )
         if self.walls not in ("solid", "none"):
             raise ValueError(f"walls must be 'solid' or 'none', got {self.walls!r}")
         for name in ("goal_radius_m", "max_acceleration_mps2", "dt"):

@@ -94,8 +94,12 @@ def build_observations(
     slots = state.position.new_zeros(b * n, max(k, 1), NEIGHBOUR_FEATURES)
     if k > 0:
         pairs = find_neighbours(
-            state.position, state.velocity, state.alive, config.neighbour_radius_m / mpp,
-            math.pi, k,
+            state.position,
+            state.velocity,
+            state.alive,
+            config.neighbour_radius_m / mpp,
+            math.pi,
+            k,
         )
         order, rank = rank_within_agent(pairs, b * n)
         flat_agent = pairs.flat_agent_index[order]

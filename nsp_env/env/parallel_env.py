@@ -65,7 +65,9 @@ def _resolve_learned(learned_agents: int | Sequence[int] | None, n_agents: int) 
         return np.arange(int(learned_agents))
     index = np.asarray(sorted(set(int(i) for i in learned_agents)), dtype=np.int64)
     if index.size and (index.min() < 0 or index.max() >= n_agents):
-        raise ValueError(f"learned_agents indices must lie in [0, {n_agents}), got {index.tolist()}")
+        raise ValueError(
+            f"learned_agents indices must lie in [0, {n_agents}), got {index.tolist()}"
+        )
     return index
 
 
@@ -117,7 +119,8 @@ class CrowdEnv(ParallelEnv):
         self._controlled = torch.zeros(1, config.n_agents, dtype=torch.bool)
         self._controlled[0, torch.from_numpy(self._learned)] = True
         self.possible_agents = [f"ped_{i}" for i in self._learned.tolist()]
-        self.agent_name_mapping = dict(zip(self.possible_agents, self._learned.tolist()))
+        names = zip(self.possible_agents, self._learned.tolist(), strict=True)
+        self.agent_name_mapping = dict(names)
         self.agents: list[str] = []
         self.metadata = {
             **self.metadata,
@@ -130,13 +133,13 @@ class CrowdEnv(ParallelEnv):
         self._last_outcome = None
 
     # -- spaces ----------------------------------------------------------------------------
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - spaces are constant per env, as in PettingZoo
+    @functools.cache  # noqa: B019 - spaces are constant per env, as in PettingZoo
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         """Flat float32 observation of one agent (layout in the module docstring)."""
         self._index(agent)
         return gymnasium.spaces.Box(-np.inf, np.inf, (self.sim.observation_size,), np.float32)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
         """Acceleration in m/s^2, bounded by ``max_acceleration_mps2``."""
         self._index(agent)
@@ -270,7 +273,7 @@ class CrowdEnv(ParallelEnv):
         return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
-        """Global state, ``[N * 7]`` float32: every pedestrian's (x, y, vx, vy, gx, gy, alive), m."""
+        """Global state ``[N * 7]`` float32: each pedestrian's (x, y, vx, vy, gx, gy, alive), m."""
         s = self.sim._require_state()
         mpp = self.scene.metres_per_pixel
         parts = [s.position[0] * mpp, s.velocity[0] * mpp, s.goal[0] * mpp, s.alive[0, :, None]]

@@ -101,7 +101,11 @@ class CrowdSimulator:
         self.goal_radius_px = self.config.goal_radius_m / mpp
         self.field = ObstacleField.from_scene(scene, self.device)
         self.spawner = SpawnSampler(scene, self.device, clearance_px=self.radius_px)
-        self.walls = WallConstraint(scene.obstacle_mask, self.device) if self.config.walls == "solid" else None
+        self.walls = (
+            WallConstraint(scene.obstacle_mask, self.device)
+            if self.config.walls == "solid"
+            else None
+        )
         obs_cfg = self.config.observation
         self.rays = RayCaster(
             torch.from_numpy(scene.obstacle_mask).to(self.device),
@@ -109,7 +113,9 @@ class CrowdSimulator:
             obs_cfg.ray_range_m / mpp,
         )
         self.contact_mode = ContactMode(self.config.contact_mode)
-        self.contacts = ContactDetector(self.n_envs, self.n_agents, self.radius_px, self.contact_mode)
+        self.contacts = ContactDetector(
+            self.n_envs, self.n_agents, self.radius_px, self.contact_mode
+        )
         self.ledger = ContactLedger(self.n_envs, self.n_agents)
         self.generator = torch.Generator(self.device)
         self._seeded = False
@@ -165,8 +171,10 @@ class CrowdSimulator:
         goal = self._given(goals_px, "goals_px")
         if goal is None:
             goal = self.spawner.goals(
-                position, spawn.min_goal_distance_fraction * self.spawner.diagonal_px,
-                spawn.candidates, g,
+                position,
+                spawn.min_goal_distance_fraction * self.spawner.diagonal_px,
+                spawn.candidates,
+                g,
             )
         velocity, time_left = self._start_motion(position, goal)
         alive = torch.ones(b, n, dtype=torch.bool, device=self.device)
@@ -236,15 +244,22 @@ class CrowdSimulator:
         cfg, mpp = self.config, self.metres_per_pixel
         before = state
         result = step(
-            state, self.field, self.crowd_model, self.force_config,
-            control=control, controlled=controlled, alpha=alpha,
+            state,
+            self.field,
+            self.crowd_model,
+            self.force_config,
+            control=control,
+            controlled=controlled,
+            alpha=alpha,
         )
         new = result.state
         if self.walls is not None:
             # Two passes settle discs wedged in concave corners.
             position, velocity = new.position, new.velocity
             for _ in range(2):
-                position, velocity = self.walls.project(position, velocity, self.radius_px, new.alive)
+                position, velocity = self.walls.project(
+                    position, velocity, self.radius_px, new.alive
+                )
             new = new.replace(position=position, velocity=velocity)
         if self.contact_mode is ContactMode.RESOLVE:
             position, velocity, contacts = self.contacts.resolve(
@@ -292,17 +307,20 @@ class CrowdSimulator:
         if not bool(arrived.any()):
             return state
         spawn = self.config.spawn
+        env, agent = arrived.nonzero(as_tuple=True)  # only the arrivals draw new goals
+        here = state.position[env, agent]
         goal = self.spawner.goals(
-            state.position, spawn.min_goal_distance_fraction * self.spawner.diagonal_px,
-            spawn.candidates, self.generator,
+            here,
+            spawn.min_goal_distance_fraction * self.spawner.diagonal_px,
+            spawn.candidates,
+            self.generator,
         )
-        speed = torch.full_like(state.time_left, spawn.preferred_speed_mps / self.metres_per_pixel)
-        time_left = torch.linalg.vector_norm(goal - state.position, dim=-1) / speed
-        mask = arrived.unsqueeze(-1)
-        return state.replace(
-            goal=torch.where(mask, goal, state.goal),
-            time_left=torch.where(arrived, spawn.deadline_slack * time_left, state.time_left),
-        )
+        speed_px = spawn.preferred_speed_mps / self.metres_per_pixel
+        time_left = spawn.deadline_slack * torch.linalg.vector_norm(goal - here, dim=-1) / speed_px
+        new_goal, new_time = state.goal.clone(), state.time_left.clone()
+        new_goal[env, agent] = goal
+        new_time[env, agent] = time_left.clamp_min(self.config.dt)
+        return state.replace(goal=new_goal, time_left=new_time)
 
     # -- rendering -------------------------------------------------------------------------
     def render_arrays(self, env_index: int = 0, learned: Tensor | None = None) -> dict:

@@ -33,9 +33,7 @@ class SpawnSampler:
     building would pin the agent against its wall.
     """
 
-    def __init__(
-        self, scene: Scene, device: str | torch.device = "cpu", clearance_px: float = 0.0
-    ):
+    def __init__(self, scene: Scene, device: str | torch.device = "cpu", clearance_px: float = 0.0):
         self.scene = scene
         self.spawn_cells = _cells(scene.spawn_mask).to(device)
         self.goal_cells = _cells(scene.goal_mask).to(device)
@@ -74,7 +72,7 @@ class SpawnSampler:
         generator: torch.Generator,
         max_rounds: int = 200,
     ) -> Tensor:
-        """``[B, N, 2]`` start positions in the spawn region, pairwise >= ``separation_px`` apart."""
+        """``[B, N, 2]`` start positions in the spawn region, >= ``separation_px`` apart."""
         position = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
         alive = torch.ones(n_envs, n_agents, dtype=torch.bool, device=position.device)
         still = torch.zeros_like(position)
@@ -89,8 +87,9 @@ class SpawnSampler:
             fresh = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
             position = torch.where(redo.unsqueeze(-1), fresh, position)
         raise SpawnError(
-            f"could not place {n_agents} agents {separation_px:.1f} px apart in the spawn region of "
-            f"scene {self.scene.name!r} after {max_rounds} rounds; use fewer agents, a smaller "
+            f"could not place {n_agents} agents {separation_px:.1f} px apart in the spawn "
+            f"region of scene {self.scene.name!r} after {max_rounds} rounds; use fewer agents, "
+            "a smaller "
             "SpawnConfig.separation_radii, or a scene with a larger spawn region"
         )
 

@@ -76,12 +76,24 @@ def neighbour_mask(
     return mask, offset, distance
 
 
-def _keep_nearest(mask: Tensor, distance: Tensor, k: int) -> Tensor:
-    """Restrict each row of ``mask`` (last dim = candidates) to its k nearest entries."""
+def _keep_nearest(mask: Tensor, distance: Tensor, k: int, index: Tensor | None = None) -> Tensor:
+    """Restrict each row of ``mask`` (last dim = candidates) to its k nearest entries.
+
+    Ties in distance are broken by the smaller agent ``index`` (the candidates' agent indices,
+    same shape as ``mask``; the column number when None), so the kept set does not depend on
+    the order in which a search lists its candidates.
+    """
     if mask.shape[-1] <= k or not bool((mask.sum(-1) > k).any()):
         return mask
     masked = torch.where(mask, distance, torch.full_like(distance, math.inf))
-    nearest = masked.topk(k, dim=-1, largest=False).indices
+    if index is None:
+        by_index = None
+    else:
+        by_index = index.argsort(dim=-1, stable=True)
+        masked = masked.gather(-1, by_index)
+    nearest = masked.argsort(dim=-1, stable=True)[..., :k]
+    if by_index is not None:
+        nearest = by_index.gather(-1, nearest)
     return mask & torch.zeros_like(mask).scatter_(-1, nearest, True)
 
 
@@ -113,43 +125,46 @@ def find_neighbours_grid(
 ) -> NeighbourPairs:
     """Cell-list search on a grid of r_col cells: O(N M) time and memory, M = max cell load.
 
-    Agents are bucketed into square cells of side r_col (coordinates are clamped into the grid,
-    which keeps any two agents closer than r_col in adjacent cells); each agent then tests only
-    the agents of its 3 x 3 block of cells.
+    Agents are bucketed into square cells of side r_col (cell indices are clamped to +-2^20,
+    which keeps any two agents closer than r_col in adjacent cells; only occupied cells are
+    stored); each agent then tests only the agents of its 3 x 3 block of cells.
     """
     b, n, _ = position.shape
     device = position.device
     flat_pos = position.reshape(b * n, 2)
     flat_vel = velocity.reshape(b * n, 2)
     flat_alive = alive.reshape(b * n)
-    cell = torch.floor(flat_pos.detach() / r_col).to(torch.int64)
-    origin = cell.amin(0)
-    cell = cell - origin
-    extent = cell.amax(0) + 1  # grid size (GX, GY)
-    gx, gy = int(extent[0]), int(extent[1])
+    # Dead slots may hold any position (even NaN); they go to a sentinel bucket. Cell indices
+    # are clamped to +-2^20 (a 1-Lipschitz map: agents closer than r_col stay in adjacent
+    # cells), and only occupied cells are stored, so memory does not grow with the crowd's
+    # spread (one agent far off the map must not allocate a huge grid).
+    live_pos = torch.where(flat_alive[:, None], flat_pos.detach(), 0.0)
+    limit = 1 << 20
+    cell = torch.floor((live_pos / r_col).clamp(-limit, limit)).to(torch.int64) + (limit + 1)
+    side = 2 * limit + 3  # cell +- 1 stays in [0, side)
     env_index = torch.arange(b, device=device).repeat_interleave(n)
-    n_cells = b * gx * gy
-    key = env_index * (gx * gy) + cell[:, 1] * gx + cell[:, 0]
-    key = torch.where(flat_alive, key, n_cells)  # dead agents go to a sentinel bucket
-    order = torch.argsort(key, stable=True)
-    counts = torch.bincount(key, minlength=n_cells + 1)
-    starts = counts.cumsum(0) - counts
-    load = int(counts[:n_cells].max()) if n_cells else 0
-    if load == 0:
+    sentinel = torch.iinfo(torch.int64).max
+    key = (env_index * side + cell[:, 1]) * side + cell[:, 0]
+    key = torch.where(flat_alive, key, sentinel)
+    cells, bucket, counts = torch.unique(key, return_inverse=True, return_counts=True)
+    if not bool(flat_alive.any()):
         empty = torch.zeros(0, dtype=torch.int64, device=device)
         return NeighbourPairs(
             empty, empty, empty, position.new_zeros(0, 2), position.new_zeros(0), n
         )
+    order = torch.argsort(bucket, stable=True)
+    starts = counts.cumsum(0) - counts
+    load = int(counts[cells != sentinel].max())
 
     # Candidate slots [A, 9, M]: the m-th agent of each of the 9 surrounding cells.
     shift = torch.tensor(_CELL_OFFSETS, dtype=torch.int64, device=device)  # [9, 2]
     around = cell[:, None, :] + shift[None]  # [A, 9, 2]
-    inside = (around >= 0).all(-1) & (around[..., 0] < gx) & (around[..., 1] < gy)
-    around_key = env_index[:, None] * (gx * gy) + around[..., 1] * gx + around[..., 0]
-    around_key = torch.where(inside, around_key, n_cells)
+    around_key = (env_index[:, None] * side + around[..., 1]) * side + around[..., 0]
+    where = torch.searchsorted(cells, around_key).clamp_max(cells.shape[0] - 1)
+    occupied = cells[where] == around_key
     slot = torch.arange(load, device=device)
-    valid = slot[None, None, :] < torch.where(inside, counts[around_key], 0)[..., None]
-    gather_at = (starts[around_key][..., None] + slot).clamp_max(b * n - 1)
+    valid = slot[None, None, :] < torch.where(occupied, counts[where], 0)[..., None]
+    gather_at = (starts[where][..., None] + slot).clamp_max(b * n - 1)
     candidate = order[gather_at].reshape(b * n, 9 * load)  # flat agent index
     valid = valid.reshape(b * n, 9 * load)
 
@@ -161,7 +176,7 @@ def find_neighbours_grid(
         speed = torch.linalg.vector_norm(flat_vel, dim=-1)[:, None]
         ahead = -(offset * flat_vel[:, None, :]).sum(-1)
         mask &= (ahead > math.cos(omega) * distance * speed) | (speed == 0)
-    mask = _keep_nearest(mask, distance, max_neighbours)
+    mask = _keep_nearest(mask, distance, max_neighbours, index=candidate)
     row, col = mask.nonzero(as_tuple=True)
     other_flat = candidate[row, col]
     return NeighbourPairs(

@@ -7,8 +7,9 @@
 * ``crossing``: two perpendicular 9.6 m wide corridors crossing in a 1200 x 1200 px square (48 m);
   agents start and finish at the four corridor ends.
 
-All three use 0.04 m/px, a 7.5 px (0.3 m) agent radius and the "sdd" hyperparameter set. Built scenes are
-cached and their arrays are read-only, so every call returns the same shared `Scene`.
+All three use 0.04 m/px, a 7.5 px (0.3 m) agent radius and the "sdd" hyperparameter set.
+Built scenes are cached and their arrays are read-only, so every call returns the same shared
+`Scene`.
 """
 
 from __future__ import annotations
