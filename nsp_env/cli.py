@@ -150,6 +150,45 @@ def _run_scenes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train NSP-SFM on SDD (progressive stages, resumable)",
+        description="Progressive training (paper section 3.3): stage 'goal' (Goal-Network, F_goal "
+        "only, 8 dihedral augmentations), stage 'collision' (Collision-Network and k_env, "
+        "Goal-Network frozen), stage 'cvae' (the CVAE on the frozen model's residuals). Each "
+        "epoch writes a resumable checkpoint and a CSV row; the best epoch on the validation "
+        "videos (held-out training videos, ground-truth goals) is kept.",
+    )
+    p.add_argument("--stage", choices=["goal", "collision", "cvae", "all"], default="all")
+    p.add_argument("--out", type=Path, default=Path("runs/sdd"), help="run folder")
+    p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
+    p.add_argument("--epochs", type=_positive_int, default=None, help="epochs per stage")
+    p.add_argument("--lr", type=float, default=None, help="Adam learning rate")
+    p.add_argument("--batch-agents", type=_positive_int, default=None, help="agents per update")
+    p.add_argument("--max-minutes", type=float, default=None, help="wall-time budget per stage")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
+    p.set_defaults(func=_run_train)
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from nsp_env.training.pipeline import run_training
+
+    run_training(
+        out=args.out,
+        stage=args.stage,
+        root=args.data,
+        epochs=args.epochs,
+        lr=args.lr,
+        batch_agents=args.batch_agents,
+        max_minutes=args.max_minutes,
+        seed=args.seed,
+        resume=not args.no_resume,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``nsp-env`` with all its subcommands."""
     parser = argparse.ArgumentParser(
@@ -163,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     _add_demo(sub)
     _add_scenes(sub)
+    _add_train(sub)
     return parser
 
 

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
+
+from nsp_env.paths import DataNotFoundError, data_root
 
 
 class DatasetError(ValueError):
@@ -30,10 +33,25 @@ class DatasetError(ValueError):
         self.line = line
 
 
+class DatasetMissingError(DatasetError, DataNotFoundError):
+    """A data root, folder or file is missing: both a `DatasetError` and a ``FileNotFoundError``
+    (`nsp_env.paths.DataNotFoundError`), so either kind of handler catches it."""
+
+
+def dataset_root(root: str | os.PathLike | None = None) -> Path:
+    """`nsp_env.paths.data_root`, raising `DatasetMissingError` when there is none."""
+    try:
+        return data_root(root)
+    except DataNotFoundError as exc:
+        raise DatasetMissingError(
+            str(exc), fix="pass the data root or set NSP_DATA (README, 'Datasets')"
+        ) from None
+
+
 def require_file(path: str | os.PathLike, what: str) -> None:
     """Raise `DatasetError` unless ``path`` is an existing file."""
     if not os.path.isfile(path):
-        raise DatasetError(
+        raise DatasetMissingError(
             f"{what} not found",
             path,
             fix="check the data root (argument or NSP_DATA) and that the dataset is complete; "
@@ -44,7 +62,7 @@ def require_file(path: str | os.PathLike, what: str) -> None:
 def require_dir(path: str | os.PathLike, what: str) -> None:
     """Raise `DatasetError` unless ``path`` is an existing folder."""
     if not os.path.isdir(path):
-        raise DatasetError(
+        raise DatasetMissingError(
             f"{what} folder not found",
             path,
             fix="check the data root (argument or NSP_DATA) and that the dataset is complete",

@@ -196,7 +196,7 @@ def windows_from_table(
     # A (window, track) pair is complete when it has one row for each of the L steps. Keys are
     # unique per (track, time), so counting pairs is enough.
     pair = (win.astype(np.int64) << 32) | trk
-    upair, inv, counts = np.unique(pair, return_inverse=True, return_counts=True)
+    upair, counts = np.unique(pair, return_counts=True)
     complete = counts == window_len
     cwin = upair[complete] >> 32
     ctrk = upair[complete] & 0xFFFFFFFF
@@ -210,8 +210,8 @@ def windows_from_table(
     tt_keys = table.track_time_keys()
     times = starts[cwin][:, None] + t_off[None, :]
     agent_rows = _lookup(tt_keys, (ctrk[:, None] << 32) | times)
-    assert (agent_rows >= 0).all()
-    del inv
+    if (agent_rows < 0).any():  # impossible for a validated table (unique (track, time))
+        raise RuntimeError(f"{table.video}: a complete track lost a row; duplicate rows?")
     return TableWindows(
         start_time=starts[keep_win],
         agent_window=new_id[cwin],
@@ -229,6 +229,7 @@ def build_neighbours(
     exclude_track: np.ndarray | None = None,
     agent_class: int = PEDESTRIAN,
     dt: float = DT,
+    context_radius: float | None = None,
 ) -> dict[str, np.ndarray]:
     """Packed neighbours of every agent at every frame of its window (spec 1.4, 2.2).
 
@@ -246,6 +247,12 @@ def build_neighbours(
             of that window and so must not reappear as context.
         agent_class: class code given to predicted neighbours.
         dt: time step, s, for the velocities.
+        context_radius: if set, drop context edges farther than this from the agent's own
+            ground-truth position at that frame (units of the table). Dense overlapping windows
+            (Social-GAN, stride 1) otherwise hold tens of millions of edges; pick a radius with
+            margin above the model's interaction range, because at test time the agent's
+            predicted position differs from its ground truth. Predicted neighbours are always
+            kept (they move with the model).
 
     Returns:
         dict of numpy arrays ``positions [E, 2]``, ``velocities [E, 2]``, ``agent [E]``,
@@ -309,6 +316,12 @@ def build_neighbours(
     c_rows = rows[np.repeat(g_first[g_slot], reps) + _ragged_arange(reps)]
     c_agent = np.repeat(a_slot, reps)
     c_frame = np.repeat(t_slot, reps)
+    if context_radius is not None:
+        near = (
+            np.linalg.norm(table.xy[c_rows] - agent_positions[c_agent, c_frame], axis=1)
+            <= context_radius
+        )
+        c_rows, c_agent, c_frame = c_rows[near], c_agent[near], c_frame[near]
     row_vel = table.velocities(dt)[c_rows]
     row_vel[c_frame == 0] = 0.0  # v_0 = 0: the window has no frame before 0 (spec 1.5)
     ctx = {
@@ -402,7 +415,7 @@ def _assign_in_list_order(
             ins = np.searchsorted(states, c[~same])
             states = np.insert(states, ins, c[~same])
             value = np.insert(value, ins, new_val[~same])
-        for s, p, ci in zip(c.tolist(), new_pred.tolist(), range(lo, hi)):
+        for s, p, ci in zip(c.tolist(), new_pred.tolist(), range(lo, hi), strict=True):
             h = history.setdefault(s, ([], [], []))
             h[0].append(a)
             h[1].append(p)

@@ -20,6 +20,7 @@ to resolve pedestrians standing still. Recovered windows and neighbours are cach
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import pickle
@@ -29,12 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from nsp_env.datasets.errors import DatasetError, require_file
+from nsp_env.datasets.errors import DatasetError, dataset_root, require_file
 from nsp_env.datasets.neighbours import AgentTable, build_neighbours, match_windows
 from nsp_env.datasets.sdd_raw import read_raw_file
 from nsp_env.datasets.trajnet import SDD_FRAME_STEP, read_sdd_ratios, read_trajnet_file
 from nsp_env.datasets.windows import WINDOW_LEN, WindowBatch, empty_neighbours
-from nsp_env.paths import data_root
 
 CACHE_ENV_VAR = "NSP_CACHE"
 #: Bump when the recovery algorithm changes so stale cache files are not reused.
@@ -75,7 +75,7 @@ def read_nsp_pickle(path: str | os.PathLike) -> dict[str, np.ndarray]:
         raise DatasetError("the three lists differ in length", path, fix=_FIX_PICKLE)
     out: dict[str, np.ndarray] = {}
     running = 0
-    for k, (arr, idx, name) in enumerate(zip(arrays, indices, names)):
+    for k, (arr, idx, name) in enumerate(zip(arrays, indices, names, strict=True)):
         arr = np.asarray(arr, dtype=np.float64)
         if arr.ndim != 3 or arr.shape[1:] != (WINDOW_LEN, 2):
             raise DatasetError(
@@ -117,7 +117,7 @@ def read_ynet_goals(path: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.n
     if not (len(oracle) == len(goals) == len(names)):
         raise DatasetError("the three lists differ in length", path, fix=_FIX_PICKLE)
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for k, (o, g, n) in enumerate(zip(oracle, goals, names)):
+    for k, (o, g, n) in enumerate(zip(oracle, goals, names, strict=True)):
         try:
             video = _goal_file_to_video(str(n))
         except ValueError:
@@ -170,7 +170,7 @@ def _sdd_sources(root: Path, video: str) -> tuple[str | None, list[Path]]:
 
 def sdd_table(root: str | os.PathLike | None, video: str) -> AgentTable | None:
     """The best per-frame `AgentTable` of an SDD ``video`` in pixels (see `_sdd_sources`)."""
-    base = data_root(root)
+    base = dataset_root(root)
     kind, files = _sdd_sources(base, video)
     if kind == "raw":
         return read_raw_file(files[0], video)
@@ -182,9 +182,7 @@ def sdd_table(root: str | os.PathLike | None, video: str) -> AgentTable | None:
     return None
 
 
-def recover_video(
-    positions: np.ndarray, table: AgentTable | None
-) -> dict[str, np.ndarray]:
+def recover_video(positions: np.ndarray, table: AgentTable | None) -> dict[str, np.ndarray]:
     """Windows and neighbours of one video's NSP agents (numpy, pixels).
 
     Returns ``start_time [n]`` (time step of frame 0, -1 unmatched), ``matched_frames [n]``,
@@ -285,10 +283,9 @@ def recover_video_cached(
     table = sdd_table(root, video)
     out = recover_video(positions, table)
     if path is not None:
-        try:
+        # A read-only cache folder must not break loading.
+        with contextlib.suppress(OSError):
             _write_npz_atomic(path, out)
-        except OSError:
-            pass  # a read-only cache folder must not break loading
     return out
 
 
@@ -310,9 +307,13 @@ def load_nsp_split(
             They are paired by video name and checked agent for agent.
         cache: see `recover_video_cached`.
 
+    Agent rows keep the pickle order, so row ``i`` is NSP agent number ``i`` (the pickle's
+    index arrays). Agents whose window could not be recovered (hyang_3, nexus_0 and hyang_4
+    have no matching per-frame table) have ``has_neighbours`` False and a window of their own.
+
     Units: positions in SDD image pixels (box centres), velocities px/s at dt = 0.4 s.
     """
-    base = data_root(root)
+    base = dataset_root(root)
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     videos = read_nsp_pickle(base / "sdd" / "nsp" / f"{split}.pickle")
@@ -349,9 +350,7 @@ def load_nsp_split(
         if with_neighbours:
             rec = recover_video_cached(base, video, pos, cache)
             nb = {k[3:]: v for k, v in rec.items() if k.startswith("nb_")}
-            start_frame = np.where(
-                rec["start_time"] >= 0, rec["start_time"] * SDD_FRAME_STEP, -1
-            )
+            start_frame = np.where(rec["start_time"] >= 0, rec["start_time"] * SDD_FRAME_STEP, -1)
             b = WindowBatch.from_numpy(
                 positions=pos,
                 units="px",

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nsp_env.datasets.errors import DatasetError, require_dir
+from nsp_env.datasets.errors import DatasetError, dataset_root, require_dir
 from nsp_env.datasets.neighbours import (
     AgentTable,
     TableWindows,
@@ -25,7 +25,6 @@ from nsp_env.datasets.neighbours import (
 from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
 from nsp_env.datasets.trajnet import SDD_FRAME_STEP
 from nsp_env.datasets.windows import DT, PEDESTRIAN, SDD_CLASSES, WINDOW_LEN, WindowBatch
-from nsp_env.paths import data_root
 
 _FIX = (
     "each line must be 'track xmin ymin xmax ymax frame lost occluded generated \"Label\"' with "
@@ -40,7 +39,7 @@ MAX_ACCEL = 150.0
 
 def raw_dir(root: str | os.PathLike | None = None) -> Path:
     """``<data root>/sdd/raw``."""
-    return data_root(root) / "sdd" / "raw"
+    return dataset_root(root) / "sdd" / "raw"
 
 
 def raw_videos(root: str | os.PathLike | None = None) -> list[str]:

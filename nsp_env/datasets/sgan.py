@@ -24,11 +24,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nsp_env.datasets.errors import DatasetError, require_dir, require_file
+from nsp_env.datasets.errors import DatasetError, dataset_root, require_dir, require_file
 from nsp_env.datasets.neighbours import AgentTable, build_neighbours, windows_from_table
 from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
 from nsp_env.datasets.windows import PEDESTRIAN, WINDOW_LEN, WindowBatch
-from nsp_env.paths import data_root
 
 SGAN_FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
 #: Source frame numbers per 0.4 s step in the Social-GAN files.
@@ -48,7 +47,10 @@ SGAN_SCENES: dict[str, str] = {
 #: Scenes whose homography works on (row, col) instead of (x, y) (data README).
 SWAPPED_SCENES = frozenset({"eth", "hotel"})
 
-_FIX = "each line must be 'frame<TAB>ped<TAB>x<TAB>y' (metres), sorted by frame, one row per (frame, ped)"
+_FIX = (
+    "each line must be 'frame<TAB>ped<TAB>x<TAB>y' (metres), sorted by frame, "
+    "one row per (frame, ped)"
+)
 
 
 def sgan_scene(file_stem: str) -> str:
@@ -92,11 +94,16 @@ def read_sgan_file(path: str | os.PathLike) -> AgentTable:
 
 
 def sgan_windows(
-    table: AgentTable, stride: int = 1, min_agents: int = 2, with_neighbours: bool = True
+    table: AgentTable,
+    stride: int = 1,
+    min_agents: int = 2,
+    with_neighbours: bool = True,
+    context_radius: float | None = None,
 ) -> WindowBatch:
     """Social-GAN windows of one file (metres); see the module docstring for the rules.
 
-    ``start_frame`` holds the source frame number of every window's first frame.
+    ``start_frame`` holds the source frame number of every window's first frame;
+    ``context_radius`` (metres) as in `nsp_env.datasets.neighbours.build_neighbours`.
     """
     if stride < 1:
         raise ValueError("stride must be >= 1")
@@ -113,6 +120,7 @@ def sgan_windows(
             pos,
             exclude_window=win.agent_window,
             exclude_track=win.agent_track,
+            context_radius=context_radius,
         )
     return WindowBatch.from_numpy(
         positions=pos,
@@ -134,7 +142,7 @@ def sgan_files(root: str | os.PathLike | None, fold: str, split: str) -> list[Pa
         raise ValueError(f"fold must be one of {SGAN_FOLDS}, got {fold!r}")
     if split not in ("train", "val", "test"):
         raise ValueError(f"split must be train, val or test, got {split!r}")
-    d = data_root(root) / "eth_ucy" / "sgan" / fold / split
+    d = dataset_root(root) / "eth_ucy" / "sgan" / fold / split
     require_dir(d, f"Social-GAN {fold}/{split}")
     files = sorted(d.glob("*.txt"))
     if not files:
@@ -149,15 +157,20 @@ def load_sgan(
     stride: int = 1,
     min_agents: int = 2,
     with_neighbours: bool = True,
+    context_radius: float | None = None,
 ) -> WindowBatch:
     """All windows of one fold's split, world **metres** (velocities m/s at dt = 0.4 s).
 
     Scenes are named after the maps (``"eth"``, ``"zara1"``, ...). Use `sgan_to_pixels` for the
-    pixel space the NSP model runs in.
+    pixel space the NSP model runs in. With stride 1 the training splits hold ~20 M neighbour
+    edges (~1 GB); pass ``context_radius`` (metres) or ``stride`` > 1 to shrink them.
     """
     files = sgan_files(root, fold, split)
     return WindowBatch.concat(
-        [sgan_windows(read_sgan_file(f), stride, min_agents, with_neighbours) for f in files]
+        [
+            sgan_windows(read_sgan_file(f), stride, min_agents, with_neighbours, context_radius)
+            for f in files
+        ]
     )
 
 
@@ -213,7 +226,7 @@ class Homography:
 def load_homography(scene: str, root: str | os.PathLike | None = None) -> Homography:
     """The homography of ``scene`` (a map scene name or a Social-GAN file stem)."""
     name = scene if scene in SGAN_SCENES.values() else sgan_scene(scene)
-    path = data_root(root) / "eth_ucy" / "homography" / f"{name}_H.txt"
+    path = dataset_root(root) / "eth_ucy" / "homography" / f"{name}_H.txt"
     require_file(path, f"homography of {name}")
     fix = "the file must hold 3 lines of 3 numbers (pixel -> world)"
     m, _ = read_table(path, 3, "homography file", fix)

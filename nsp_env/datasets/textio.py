@@ -89,9 +89,7 @@ def read_table(
     finite = np.isfinite(table).all(axis=1)
     if not finite.all():
         row = int(np.argmin(finite))
-        raise DatasetError(
-            f"non-finite value in {what} line", path, line=int(lines[row]), fix=fix
-        )
+        raise DatasetError(f"non-finite value in {what} line", path, line=int(lines[row]), fix=fix)
     return table, lines
 
 

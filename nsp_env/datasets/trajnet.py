@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from nsp_env.datasets.errors import DatasetError, require_dir, require_file
+from nsp_env.datasets.errors import DatasetError, dataset_root, require_dir, require_file
 from nsp_env.datasets.neighbours import AgentTable, build_neighbours, windows_from_table
 from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
 from nsp_env.datasets.windows import PEDESTRIAN, WINDOW_LEN, WindowBatch
-from nsp_env.paths import data_root
 
 #: Source frames per 2.5 fps step in SDD (30 fps / 12), spec 1.1.
 SDD_FRAME_STEP = 12
@@ -28,7 +27,7 @@ _FIX = "each line must be 'frame ped x y' (integers, then metres), each ped's fr
 
 def trajnet_dir(root: str | os.PathLike | None = None) -> Path:
     """``<data root>/sdd/trajnet``."""
-    return data_root(root) / "sdd" / "trajnet"
+    return dataset_root(root) / "sdd" / "trajnet"
 
 
 def read_sdd_ratios(path: str | os.PathLike) -> dict[str, float]:
@@ -65,7 +64,9 @@ def read_sdd_ratios(path: str | os.PathLike) -> dict[str, float]:
     return out
 
 
-def read_trajnet_file(path: str | os.PathLike, ratio: float, video: str | None = None) -> AgentTable:
+def read_trajnet_file(
+    path: str | os.PathLike, ratio: float, video: str | None = None
+) -> AgentTable:
     """One TrajNet file as an `AgentTable` in **pixels** (``metres / ratio``).
 
     Raises `DatasetError` naming the file and line for a malformed line, an empty file, a frame
@@ -176,7 +177,5 @@ def load_sdd_trajnet(
     Units: positions in image pixels (``metres / ratio``), velocities px/s at dt = 0.4 s.
     """
     names = videos if videos is not None else trajnet_videos(root, split)
-    batches = [
-        trajnet_windows(load_trajnet_table(v, root, split), with_neighbours) for v in names
-    ]
+    batches = [trajnet_windows(load_trajnet_table(v, root, split), with_neighbours) for v in names]
     return WindowBatch.concat(batches)

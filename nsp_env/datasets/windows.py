@@ -260,7 +260,9 @@ class WindowBatch:
         context neighbour (``is_predicted`` False, ``index`` -1) so nothing points outside.
         Scenes no longer used are removed from ``scene_names``.
         """
-        rows = torch.as_tensor(np.asarray(agents) if not isinstance(agents, torch.Tensor) else agents)
+        if not isinstance(agents, torch.Tensor):
+            agents = torch.as_tensor(np.asarray(agents))
+        rows = agents
         if rows.dtype == torch.bool:
             rows = torch.nonzero(rows, as_tuple=False).flatten()
         rows = rows.to(torch.int64)

@@ -9,7 +9,8 @@ the wall). The forces themselves are unchanged; only the impossible part of the 
 removed, like a contact constraint. ``CrowdConfig.walls = "none"`` turns this off (pure NSP).
 
 The constraint uses a signed distance field of the map (px, positive in free space, negative
-inside obstacles) and its outward normal, precomputed once per scene.
+inside obstacles, zero on the pixel edges between them) and its outward normal, precomputed
+once per scene at pixel centres and interpolated bilinearly at each agent's position.
 """
 
 from __future__ import annotations
@@ -30,7 +31,9 @@ class WallConstraint:
         outside = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         inside = cv2.distanceTransform((~free.astype(bool)).astype(np.uint8), cv2.DIST_L2,
                                        cv2.DIST_MASK_PRECISE)
-        sdf = np.where(obstacle, -inside, outside).astype(np.float32)
+        # The transforms measure centre to centre; the boundary lies half a pixel before the
+        # nearest pixel of the other kind, so shift both sides by 0.5 to make it the zero level.
+        sdf = np.where(obstacle, 0.5 - inside, outside - 0.5).astype(np.float32)
         # Outward normal from a lightly smoothed field (pixel steps make raw gradients jagged).
         smooth = cv2.GaussianBlur(sdf, (0, 0), sigmaX=1.5)
         grad_y, grad_x = np.gradient(smooth)
@@ -43,12 +46,35 @@ class WallConstraint:
         self.normal = torch.from_numpy(normal).reshape(-1, 2).to(device)
 
     def lookup(self, position: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """(signed distance px ``[...]``, outward normal ``[..., 2]``, inside-map ``[...]``)."""
+        """(signed distance px ``[...]``, outward normal ``[..., 2]``, inside-map ``[...]``).
+
+        Both fields are stored at pixel centres and interpolated bilinearly at ``position``.
+        """
         col = torch.floor(position[..., 0]).to(torch.int64)
         row = torch.floor(position[..., 1]).to(torch.int64)
         inside = (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
-        index = row.clamp(0, self.height - 1) * self.width + col.clamp(0, self.width - 1)
-        return self.sdf[index], self.normal[index], inside
+        # Pixel centre (c, r) sits at (c + 0.5, r + 0.5).
+        x = position[..., 0].clamp(0.0, float(self.width)) - 0.5
+        y = position[..., 1].clamp(0.0, float(self.height)) - 0.5
+        c0, r0 = torch.floor(x), torch.floor(y)
+        fx, fy = (x - c0).to(self.sdf.dtype), (y - r0).to(self.sdf.dtype)
+        c0, r0 = c0.to(torch.int64), r0.to(torch.int64)
+        sdf = torch.zeros_like(fx)
+        normal = torch.zeros((*fx.shape, 2), dtype=self.normal.dtype, device=fx.device)
+        for dr, dc, weight in (
+            (0, 0, (1 - fx) * (1 - fy)),
+            (0, 1, fx * (1 - fy)),
+            (1, 0, (1 - fx) * fy),
+            (1, 1, fx * fy),
+        ):
+            r = (r0 + dr).clamp(0, self.height - 1)
+            c = (c0 + dc).clamp(0, self.width - 1)
+            index = r * self.width + c
+            sdf = sdf + weight * self.sdf[index]
+            normal = normal + weight.unsqueeze(-1) * self.normal[index]
+        norm = torch.linalg.vector_norm(normal, dim=-1, keepdim=True)
+        normal = torch.where(norm > 1e-6, normal / norm.clamp_min(1e-6), 0.0)
+        return sdf, normal, inside
 
     def project(
         self, position: Tensor, velocity: Tensor, radius_px: float, alive: Tensor

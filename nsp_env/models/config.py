@@ -1,0 +1,103 @@
+"""Hyperparameters of an NSP-SFM model, recorded in every checkpoint (spec 2, 4, 9.6)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from nsp_env.physics.config import ForceConfig
+
+# Spec 9.6: the bounds tau = a_tau sigmoid(.) + b_tau and k = a_k sigmoid(.) + b_k per dataset.
+_BOUNDS: dict[str, dict[str, float]] = {
+    "sdd": {"tau_b": 0.4, "k_a": 100.0, "r_col": 100.0, "r_env": 50.0, "lambda_weak": 0.2},
+    "eth": {"tau_b": 0.1, "k_a": 50.0, "r_col": 75.0, "r_env": 50.0, "lambda_weak": 0.0},
+    "hotel": {"tau_b": 0.1, "k_a": 50.0, "r_col": 75.0, "r_env": 50.0, "lambda_weak": 0.0},
+    "univ": {"tau_b": 2.2, "k_a": 50.0, "r_col": 75.0, "r_env": 50.0, "lambda_weak": 0.0},
+    "zara1": {"tau_b": 1.6, "k_a": 50.0, "r_col": 75.0, "r_env": 75.0, "lambda_weak": 0.0},
+    "zara2": {"tau_b": 1.4, "k_a": 50.0, "r_col": 75.0, "r_env": 75.0, "lambda_weak": 0.0},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class NSPConfig:
+    """Everything that fixes the architecture and the physics of an NSP-SFM model.
+
+    Attributes:
+        dataset: the spec 9.6 column ("sdd", "eth", "hotel", "univ", "zara1", "zara2").
+        units: length unit of positions the model was trained on ("px": image pixels).
+        dt: time step, s.
+        tau_a, tau_b: tau = tau_a sigmoid(NN) + tau_b, s.
+        k_a, k_b: k_nj = k_a sigmoid(NN) + k_b, px/s^2.
+        r_col: neighbour radius and potential length scale, px.
+        omega: half-angle of the neighbour view cone, rad.
+        max_neighbours: nearest neighbours kept per agent.
+        r_env: view box side for F_env, px.
+        lambda_weak: weight of weakly repulsive pixels.
+        k_env_init: initial k_env, px^2/s^2.
+        embed_dim, hidden_dim, code_dim: state embedding (64), LSTM (256) and code (16) widths.
+        decoder_dims: hidden widths of the tau / k decoders (512, 256, 512).
+        obs_len, pred_len: observed (8) and predicted (12) frames of a window.
+        cvae_latent_dim, cvae_sigma, cvae_data_scale: the CVAE's z size (16), its test-time
+            standard deviation (1.3) and the position scale of its inputs (0.005).
+    """
+
+    dataset: str = "sdd"
+    units: str = "px"
+    dt: float = 0.4
+    tau_a: float = 1.0
+    tau_b: float = 0.4
+    k_a: float = 100.0
+    k_b: float = 0.0
+    r_col: float = 100.0
+    omega: float = math.pi / 3
+    max_neighbours: int = 25
+    r_env: float = 50.0
+    lambda_weak: float = 0.2
+    k_env_init: float = 65.0
+    embed_dim: int = 64
+    hidden_dim: int = 256
+    code_dim: int = 16
+    decoder_dims: tuple[int, ...] = (512, 256, 512)
+    obs_len: int = 8
+    pred_len: int = 12
+    cvae_latent_dim: int = 16
+    cvae_sigma: float = 1.3
+    cvae_data_scale: float = 0.005
+
+    @classmethod
+    def for_dataset(cls, dataset: str, **overrides: Any) -> NSPConfig:
+        """The paper's hyperparameters for a dataset column of spec table 9.6."""
+        if dataset not in _BOUNDS:
+            raise ValueError(f"unknown dataset {dataset!r}; known: {', '.join(_BOUNDS)}")
+        return cls(dataset=dataset, **{**_BOUNDS[dataset], **overrides})
+
+    def force_config(self, **overrides: Any) -> ForceConfig:
+        """The physics hyperparameters as a `ForceConfig`."""
+        base = dict(
+            dt=self.dt,
+            r_col=self.r_col,
+            omega=self.omega,
+            max_neighbours=self.max_neighbours,
+            r_env=self.r_env,
+            lambda_weak=self.lambda_weak,
+        )
+        return ForceConfig(**{**base, **overrides})
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict (tuples become lists)."""
+        out = dataclasses.asdict(self)
+        out["decoder_dims"] = list(self.decoder_dims)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> NSPConfig:
+        """Inverse of `to_dict`; unknown keys are an error (an incompatible checkpoint)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown NSPConfig fields {unknown}")
+        data = dict(data)
+        if "decoder_dims" in data:
+            data["decoder_dims"] = tuple(data["decoder_dims"])
+        return cls(**data)

@@ -1,0 +1,99 @@
+"""``nsp-env train``: the stages in order, each resuming from its own folder."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from nsp_env.models.checkpoint import load_nsp
+from nsp_env.models.config import NSPConfig
+from nsp_env.models.networks import NSPModel
+from nsp_env.training.data import load_sdd
+from nsp_env.training.trainer import StageConfig, train_stage
+
+#: Defaults per stage: (epochs, lr, agents per update, wall-time budget in minutes).
+STAGE_DEFAULTS = {
+    "goal": StageConfig(stage="goal", epochs=40, lr=3e-4, batch_agents=512, max_minutes=25),
+    "collision": StageConfig(
+        stage="collision", epochs=40, lr=1e-4, batch_agents=256, max_minutes=40
+    ),
+}
+
+
+def run_training(
+    out: Path,
+    stage: str = "all",
+    root: str | os.PathLike | None = None,
+    epochs: int | None = None,
+    lr: float | None = None,
+    batch_agents: int | None = None,
+    max_minutes: float | None = None,
+    seed: int = 0,
+    resume: bool = True,
+) -> None:
+    """Train the requested stage(s) of NSP-SFM on the NSP SDD windows into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    data = load_sdd(root)
+    (train, train_fields), (val, val_fields) = data["train"], data["val"]
+    fields = {"train": train_fields, "val": val_fields}
+    stages = ["goal", "collision", "cvae"] if stage == "all" else [stage]
+    run_info = {
+        "command": "nsp-env train",
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "train_agents": train.num_agents,
+        "val_agents": val.num_agents,
+        "val_videos": list(val.scene_names),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    (out / "run.json").write_text(json.dumps(run_info, indent=2))
+    model = NSPModel(NSPConfig.for_dataset("sdd"))
+    for name in stages:
+        if name == "cvae":
+            from nsp_env.training.cvae_stage import train_cvae
+
+            train_cvae(out, data, epochs=epochs, lr=lr, seed=seed, resume=resume)
+            continue
+        if name == "collision":
+            # Stage 2 starts from the best stage-1 Goal-Network.
+            goal_best = out / "goal" / "best.safetensors"
+            if not goal_best.exists():
+                raise FileNotFoundError(
+                    f"{goal_best} is missing: run `nsp-env train --stage goal --out {out}` first"
+                )
+            loaded, _, _ = load_nsp(goal_best)
+            model.goal.load_state_dict(loaded.goal.state_dict())
+        base = STAGE_DEFAULTS[name]
+        cfg = dataclasses.replace(
+            base,
+            epochs=epochs or base.epochs,
+            lr=lr or base.lr,
+            batch_agents=batch_agents or base.batch_agents,
+            max_minutes=max_minutes if max_minutes is not None else base.max_minutes,
+            seed=seed,
+        )
+        started = time.perf_counter()
+        best = train_stage(
+            model,
+            train,
+            val,
+            train_fields,
+            cfg,
+            out / name,
+            resume=resume,
+            card={"data": "NSP SDD windows (train minus validation videos)", **run_info},
+            val_fields=fields["val"],
+        )
+        print(
+            f"stage {name}: best epoch {best['epoch']}, validation ADE {best['val_ade']:.3f} px "
+            f"({(time.perf_counter() - started) / 60:.1f} min)"
+        )
+        if math.isinf(best["val_ade"]):
+            raise RuntimeError(f"stage {name} produced no checkpoint")

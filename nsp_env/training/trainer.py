@@ -1,0 +1,179 @@
+"""Progressive training of NSP-SFM (paper section 3.3, spec 6), resumable, selected on validation.
+
+Stage "goal" (1): the Goal-Network alone, F = F_goal, l_traj on the 12-step rollout, the 8 dihedral
+augmentations. Stage "collision" (2): the Collision-Network and k_env with the Goal-Network frozen,
+all three forces, teacher-forced neighbours. Stage "cvae" (3): the CVAE on the frozen model's
+one-step residuals alpha (`nsp_env.training.cvae_stage`).
+
+Every epoch writes ``last.pt`` (weights, optimiser, epoch, best score; ``weights_only`` loadable) and
+a CSV row; the checkpoint with the best validation ADE (ground-truth goals, held-out training
+videos, never the test set) is kept as ``best.safetensors``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+from tqdm.auto import tqdm
+
+from nsp_env.datasets.windows import WindowBatch
+from nsp_env.models.checkpoint import atomic_write, save_nsp
+from nsp_env.models.networks import NSPModel
+from nsp_env.models.window_rollout import Forces, rollout_windows
+from nsp_env.physics.environment import ObstacleField
+from nsp_env.training.augment import augment_dihedral
+
+STAGES = ("goal", "collision")
+
+
+@dataclasses.dataclass(frozen=True)
+class StageConfig:
+    """Optimisation settings of one stage.
+
+    Attributes:
+        stage: "goal" or "collision".
+        epochs: passes over the (augmented) training windows.
+        lr: Adam learning rate (paper range 3e-5 .. 3e-4).
+        batch_agents: at most this many agents per update (whole windows stay together).
+        seed: seeds the shuffling; epoch e uses seed + e, so a resumed run repeats the order.
+        max_minutes: stop (after a complete epoch) once this much wall time has passed.
+    """
+
+    stage: str = "goal"
+    epochs: int = 30
+    lr: float = 3e-4
+    batch_agents: int = 512
+    seed: int = 0
+    max_minutes: float = math.inf
+
+
+def window_batches(
+    batch: WindowBatch, max_agents: int, generator: torch.Generator
+) -> Iterator[WindowBatch]:
+    """Shuffled mini-batches of whole windows, about ``max_agents`` agents each (a window that
+    straddles the boundary joins the earlier batch)."""
+    windows, inverse = torch.unique(batch.window_id, return_inverse=True)
+    order = torch.randperm(len(windows), generator=generator)
+    rank = torch.empty_like(order)
+    rank[order] = torch.arange(len(order))
+    sizes = torch.bincount(inverse, minlength=len(windows))[order]
+    group = torch.cumsum(sizes, 0).sub(1).div(max_agents, rounding_mode="floor")  # per window
+    agent_group = group[rank[inverse]]
+    agent_order = torch.argsort(
+        rank[inverse] * 0 + agent_group * len(windows) + rank[inverse], stable=True
+    )
+    counts = torch.bincount(agent_group)
+    for rows in torch.split(agent_order, counts[counts > 0].tolist()):
+        yield batch.select(rows)
+
+
+def displacement_errors(pred: torch.Tensor, truth: torch.Tensor) -> tuple[float, float]:
+    """(ADE, FDE) in the units of the inputs, over agents, for ``[A, 12, 2]`` trajectories."""
+    err = torch.linalg.vector_norm(pred - truth, dim=-1)
+    return float(err.mean()), float(err[:, -1].mean())
+
+
+def stage_forces(stage: str) -> Forces:
+    """Forces active in a stage."""
+    return Forces(collision=False, environment=False) if stage == "goal" else Forces()
+
+
+@torch.no_grad()
+def validate(model: NSPModel, batch: WindowBatch, stage: str, fields) -> tuple[float, float]:
+    """Deterministic rollout with ground-truth goals and test-time neighbour rules."""
+    model.eval()
+    pred = rollout_windows(model, batch, forces=stage_forces(stage), fields=fields)
+    return displacement_errors(pred, batch.positions[:, model.config.obs_len :])
+
+
+def train_stage(
+    model: NSPModel,
+    train: WindowBatch,
+    val: WindowBatch,
+    fields: dict[int, ObstacleField],
+    config: StageConfig,
+    out_dir: Path,
+    resume: bool = True,
+    card: dict | None = None,
+    val_fields: dict[int, ObstacleField] | None = None,
+) -> dict:
+    """Run one stage; returns its summary (best epoch and validation ADE/FDE)."""
+    if config.stage not in STAGES:
+        raise ValueError(f"stage must be one of {STAGES}, got {config.stage!r}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    last, best_path, log_path = (
+        out_dir / "last.pt",
+        out_dir / "best.safetensors",
+        out_dir / "log.csv",
+    )
+    trainable = (
+        list(model.goal.parameters())
+        if config.stage == "goal"
+        else [*model.collision.parameters(), model.k_env]
+    )
+    for p in model.parameters():
+        p.requires_grad_(False)
+    for p in trainable:
+        p.requires_grad_(True)
+    optimiser = torch.optim.Adam(trainable, lr=config.lr)
+    start_epoch, best = 0, {"val_ade": math.inf, "val_fde": math.inf, "epoch": -1}
+    if resume and last.exists():
+        state = torch.load(last, weights_only=True)
+        model.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        start_epoch, best = int(state["epoch"]) + 1, json.loads(state["best"])
+        print(f"resuming {config.stage} stage at epoch {start_epoch} (best so far {best})")
+    data = augment_dihedral(train) if config.stage == "goal" else train
+    forces = stage_forces(config.stage)
+    started = time.perf_counter()
+    for epoch in range(start_epoch, config.epochs):
+        model.train()
+        generator = torch.Generator().manual_seed(config.seed + epoch)
+        batches = list(window_batches(data, config.batch_agents, generator))
+        losses = []
+        bar = tqdm(batches, desc=f"{config.stage} epoch {epoch + 1}/{config.epochs}", unit="batch")
+        for batch in bar:
+            pred = rollout_windows(model, batch, forces=forces, fields=fields, teacher_forced=True)
+            loss = torch.nn.functional.mse_loss(pred, batch.positions[:, model.config.obs_len :])
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            losses.append(float(loss.detach()))
+            bar.set_postfix(loss=f"{losses[-1]:.2f}")
+        val_ade, val_fde = validate(model, val, config.stage, val_fields or fields)
+        row = {
+            "epoch": epoch,
+            "train_loss": sum(losses) / len(losses),
+            "val_ade_px": val_ade,
+            "val_fde_px": val_fde,
+            "k_env": float(model.k_env),
+            "wall_s": round(time.perf_counter() - started, 1),
+        }
+        print(json.dumps(row))
+        write_header = not log_path.exists()
+        with open(log_path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(row))
+            if write_header:
+                writer.writeheader()
+            writer.writerow(row)
+        if val_ade < best["val_ade"]:
+            best = {"val_ade": val_ade, "val_fde": val_fde, "epoch": epoch}
+            save_nsp(best_path, model, card={**(card or {}), "stage": config.stage, **best})
+        state = {
+            "model": model.state_dict(),
+            "optimiser": optimiser.state_dict(),
+            "epoch": epoch,
+            "best": json.dumps(best),
+        }
+        atomic_write(last, lambda tmp, s=state: torch.save(s, tmp))
+        if (time.perf_counter() - started) / 60 > config.max_minutes:
+            print(f"stopping after epoch {epoch}: {config.max_minutes} min budget spent")
+            break
+    return best
