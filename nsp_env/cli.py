@@ -189,6 +189,88 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="ADE/FDE and collision rates on the NSP SDD test windows, beside the paper's",
+        description="Evaluate an NSP checkpoint and the baselines (constant velocity, straight "
+        "line to the goal, hand-tuned social force k = 25 / 50, goal attraction only) on the "
+        "NSP SDD test windows, best of 20 over the Y-net goals (the paper's protocol) or with "
+        "the ground-truth goal (a diagnostic). Collision rates pool pairs of the same window.",
+    )
+    p.add_argument(
+        "--checkpoint",
+        default="sdd",
+        help="shipped checkpoint name or a .safetensors path (default: sdd)",
+    )
+    p.add_argument(
+        "--goal-checkpoint",
+        default=None,
+        help="stage-1 checkpoint for the 'goal attraction only' row",
+    )
+    p.add_argument("--goals", choices=["ynet", "gt"], default="ynet")
+    p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
+    p.add_argument(
+        "--subset",
+        type=_positive_int,
+        default=None,
+        help="only the first N test pedestrians (quick checks)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the CVAE samples")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=_run_evaluate)
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from nsp_env.datasets import load_nsp_split
+    from nsp_env.evaluation.sdd import evaluate_sdd, format_table
+    from nsp_env.models.checkpoint import load_nsp
+    from nsp_env.models.registry import resolve_checkpoint
+    from nsp_env.training.data import sdd_fields
+
+    model, cvae, card = load_nsp(resolve_checkpoint(args.checkpoint))
+    goal_model = None
+    if args.goal_checkpoint:
+        goal_model, _, _ = load_nsp(resolve_checkpoint(args.goal_checkpoint))
+    test = load_nsp_split(args.data, "test")
+    if args.subset:
+        # Whole windows only, so that neighbours stay consistent.
+        keep = test.window_id <= test.window_id[min(args.subset, test.num_agents) - 1]
+        test = test.select(keep)
+    rows = evaluate_sdd(
+        test,
+        sdd_fields(test, args.data),
+        model,
+        goal_model,
+        cvae,
+        goal_source=args.goals,
+        seed=args.seed,
+    )
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "checkpoint": str(args.checkpoint),
+                    "card": card,
+                    "agents": test.num_agents,
+                    "rows": [dataclasses.asdict(r) for r in rows],
+                },
+                indent=2,
+            )
+        )
+    else:
+        print(
+            format_table(
+                rows,
+                f"NSP SDD test windows ({test.num_agents} pedestrians), "
+                f"checkpoint {args.checkpoint}",
+            )
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``nsp-env`` with all its subcommands."""
     parser = argparse.ArgumentParser(
@@ -203,6 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_scenes(sub)
     _add_train(sub)
+    _add_evaluate(sub)
     return parser
 
 

@@ -24,25 +24,35 @@ def dihedral_matrices() -> torch.Tensor:
     return torch.stack(mats)
 
 
-def augment_dihedral(batch: WindowBatch) -> WindowBatch:
-    """8 copies of every agent (no neighbours), transformed about each agent's frame-0 point."""
+def augment_dihedral(batch: WindowBatch, generator: torch.Generator | None = None) -> WindowBatch:
+    """Dihedral copies of every agent (no neighbours), transformed about its frame-0 point.
+
+    Without a generator: all 8 copies (8 A agents). With one: a single random transform per
+    agent (A agents), so that an epoch costs one pass and the 8 views are seen across epochs.
+    """
     mats = dihedral_matrices().to(batch.positions)
     origin = batch.positions[:, :1]
     local = batch.positions - origin  # [A, T, 2]
-    moved = torch.einsum("kij,atj->kati", mats, local) + origin[None]
     a = batch.num_agents
-    stacked = moved.reshape(8 * a, *batch.positions.shape[1:])
-    reps = lambda t: t.repeat(8, *([1] * (t.ndim - 1)))  # noqa: E731
+    if generator is None:
+        copies = 8
+        moved = torch.einsum("kij,atj->kati", mats, local) + origin[None]
+    else:
+        copies = 1
+        pick = torch.randint(8, (a,), generator=generator)
+        moved = torch.einsum("aij,atj->ati", mats[pick], local) + origin
+    stacked = moved.reshape(copies * a, *batch.positions.shape[1:])
+    reps = lambda t: t.repeat(copies, *([1] * (t.ndim - 1)))  # noqa: E731
     empty = batch.select(torch.zeros(0, dtype=torch.int64))
     return dataclasses.replace(
         batch,
         positions=stacked,
         valid=reps(batch.valid),
         scene_index=reps(batch.scene_index),
-        window_id=torch.arange(8 * a),
+        window_id=torch.arange(copies * a),
         start_frame=reps(batch.start_frame),
         track_id=reps(batch.track_id),
-        has_neighbours=torch.zeros(8 * a, dtype=torch.bool),
+        has_neighbours=torch.zeros(copies * a, dtype=torch.bool),
         neighbour_positions=empty.neighbour_positions,
         neighbour_velocities=empty.neighbour_velocities,
         neighbour_agent=empty.neighbour_agent,

@@ -11,7 +11,7 @@ from nsp_env.physics.environment import ObstacleField
 from nsp_env.scenes import load_scene
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _sdd_field(video: str, root: str | None) -> ObstacleField:
     return ObstacleField.from_scene(load_scene(f"sdd/{video}", root=root))
 

@@ -20,9 +20,9 @@ from nsp_env.training.trainer import StageConfig, train_stage
 
 #: Defaults per stage: (epochs, lr, agents per update, wall-time budget in minutes).
 STAGE_DEFAULTS = {
-    "goal": StageConfig(stage="goal", epochs=40, lr=3e-4, batch_agents=512, max_minutes=25),
+    "goal": StageConfig(stage="goal", epochs=150, lr=3e-4, batch_agents=512, max_minutes=30),
     "collision": StageConfig(
-        stage="collision", epochs=40, lr=1e-4, batch_agents=256, max_minutes=40
+        stage="collision", epochs=60, lr=1e-4, batch_agents=256, max_minutes=45
     ),
 }
 

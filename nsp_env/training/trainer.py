@@ -5,9 +5,9 @@ augmentations. Stage "collision" (2): the Collision-Network and k_env with the G
 all three forces, teacher-forced neighbours. Stage "cvae" (3): the CVAE on the frozen model's
 one-step residuals alpha (`nsp_env.training.cvae_stage`).
 
-Every epoch writes ``last.pt`` (weights, optimiser, epoch, best score; ``weights_only`` loadable) and
-a CSV row; the checkpoint with the best validation ADE (ground-truth goals, held-out training
-videos, never the test set) is kept as ``best.safetensors``.
+Every epoch writes ``last.pt`` (weights, optimiser, epoch, best score; loadable with
+``weights_only``) and a CSV row; the checkpoint with the best validation ADE (ground-truth
+goals, held-out training videos, never the test set) is kept as ``best.safetensors``.
 """
 
 from __future__ import annotations
@@ -130,12 +130,13 @@ def train_stage(
         optimiser.load_state_dict(state["optimiser"])
         start_epoch, best = int(state["epoch"]) + 1, json.loads(state["best"])
         print(f"resuming {config.stage} stage at epoch {start_epoch} (best so far {best})")
-    data = augment_dihedral(train) if config.stage == "goal" else train
     forces = stage_forces(config.stage)
     started = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
         model.train()
         generator = torch.Generator().manual_seed(config.seed + epoch)
+        # Stage 1 sees every window once per epoch under a random dihedral transform.
+        data = augment_dihedral(train, generator) if config.stage == "goal" else train
         batches = list(window_batches(data, config.batch_agents, generator))
         losses = []
         bar = tqdm(batches, desc=f"{config.stage} epoch {epoch + 1}/{config.epochs}", unit="batch")
