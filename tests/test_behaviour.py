@@ -20,8 +20,13 @@ def free_scene() -> Scene:
     labels = np.full((300, 500), FLOOR, dtype=np.uint8)
     everywhere = np.ones(labels.shape, dtype=bool)
     return Scene(
-        name="free", labels=labels, label_specs=FLOOR_WALL_LABELS, metres_per_pixel=0.04,
-        spawn_mask=everywhere, goal_mask=everywhere, agent_radius_px=7.5,
+        name="free",
+        labels=labels,
+        label_specs=FLOOR_WALL_LABELS,
+        metres_per_pixel=0.04,
+        spawn_mask=everywhere,
+        goal_mask=everywhere,
+        agent_radius_px=7.5,
     )
 
 

@@ -60,9 +60,7 @@ def reference_neighbours(
 
 
 def as_set(pairs: NeighbourPairs) -> set[tuple[int, int, int]]:
-    return set(
-        zip(pairs.env.tolist(), pairs.agent.tolist(), pairs.other.tolist(), strict=True)
-    )
+    return set(zip(pairs.env.tolist(), pairs.agent.tolist(), pairs.other.tolist(), strict=True))
 
 
 def sorted_pairs(pairs: NeighbourPairs) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -240,9 +238,7 @@ def test_random_crowd_matches_reference(search, n: int) -> None:
 # Positions: a mix of a few lattice points (coincident agents, many per cell so the cap binds)
 # and free floats inside and far outside a 1000 x 600 map.
 _lattice = st.tuples(st.sampled_from([0.0, 3.0, 99.5, 100.0, 250.0]), st.sampled_from([0.0, 7.0]))
-_free = st.tuples(
-    st.floats(-400, 1400, allow_nan=False, width=32), st.floats(-400, 1000, width=32)
-)
+_free = st.tuples(st.floats(-400, 1400, allow_nan=False, width=32), st.floats(-400, 1000, width=32))
 _velocity = st.one_of(
     st.just((0.0, 0.0)),
     st.tuples(st.sampled_from([-1.0, 0.0, 1.0]), st.sampled_from([-1.0, 0.0, 1.0])),

@@ -87,9 +87,7 @@ def test_desired_velocity_cap() -> None:
     time_left = torch.ones(1, 3, dtype=F64)
     v = desired_velocity(pos, goal, time_left, DT, max_speed=50.0)
     # |v_des| = 500 is capped to 50 along the same direction; 5 < 50 is unchanged; at the goal 0.
-    torch.testing.assert_close(
-        v, torch.tensor([[[30.0, 40.0], [3.0, 4.0], [0.0, 0.0]]], dtype=F64)
-    )
+    torch.testing.assert_close(v, torch.tensor([[[30.0, 40.0], [3.0, 4.0], [0.0, 0.0]]], dtype=F64))
 
 
 def test_goal_attraction_relaxes_towards_desired_velocity() -> None:
@@ -139,8 +137,10 @@ def test_pair_magnitude_and_direction(d: float, k: float) -> None:
 
 def test_pair_force_at_r_col_is_k_over_e() -> None:
     f = pair_repulsion(
-        torch.tensor([[0.0, R_COL]], dtype=F64), torch.tensor([R_COL], dtype=F64),
-        torch.tensor([40.0], dtype=F64), R_COL,
+        torch.tensor([[0.0, R_COL]], dtype=F64),
+        torch.tensor([R_COL], dtype=F64),
+        torch.tensor([40.0], dtype=F64),
+        R_COL,
     )
     torch.testing.assert_close(f, torch.tensor([[0.0, 40.0 / math.e]], dtype=F64))
 
@@ -187,8 +187,14 @@ def test_coincident_pair_force_float32_without_tie_sign() -> None:
 
 
 def test_sum_over_neighbours_is_sum_of_pair_forces() -> None:
-    pts = [[200.0, 200.0], [230.0, 200.0], [200.0, 260.0], [150.0, 170.0], [205.0, 195.0],
-           [400.0, 400.0]]  # the last is out of range
+    pts = [
+        [200.0, 200.0],
+        [230.0, 200.0],
+        [200.0, 260.0],
+        [150.0, 170.0],
+        [205.0, 195.0],
+        [400.0, 400.0],
+    ]  # the last is out of range
     k = 25.0
     f, pairs = _f_col(pts, k=k)
     p0 = np.array(pts[0])
@@ -210,8 +216,8 @@ def test_per_pair_k_is_used() -> None:
     expected = torch.zeros(3, 2, dtype=F64)
     for p in range(len(pairs)):
         n = int(pairs.agent[p])
-        expected[n] += k[p] * torch.exp(-pairs.distance[p] / R_COL) * (
-            pairs.offset[p] / pairs.distance[p]
+        expected[n] += (
+            k[p] * torch.exp(-pairs.distance[p] / R_COL) * (pairs.offset[p] / pairs.distance[p])
         )
     torch.testing.assert_close(f, expected)
 
@@ -269,16 +275,21 @@ def test_stationary_agent_sees_a_centred_box() -> None:
     field = block_field()
     # Box [X - 25, X + 25) on both axes. At (65.5, 30.5): rows [5, 55) hold the whole block.
     f = env_force(field, [[65.5, 30.5]], [[0.0, 0.0]])[0]
-    torch.testing.assert_close(f, torch.tensor(inverse_distance([65.5, 30.5], (65.0, 45.0)), dtype=F64))
+    torch.testing.assert_close(
+        f, torch.tensor(inverse_distance([65.5, 30.5], (65.0, 45.0)), dtype=F64)
+    )
     # At (65.5, 20.5): rows [0, 45) hold block rows 40..44 only, centroid y = 42.5.
     f = env_force(field, [[65.5, 20.5]], [[0.0, 0.0]])[0]
-    torch.testing.assert_close(f, torch.tensor(inverse_distance([65.5, 20.5], (65.0, 42.5)), dtype=F64))
+    torch.testing.assert_close(
+        f, torch.tensor(inverse_distance([65.5, 20.5], (65.0, 42.5)), dtype=F64)
+    )
     # Zero velocity on one axis only: centred on that axis, quadrant on the other.
     # Walking +x at (30.5, 60.5): cols [30, 80), rows [35, 85) -> whole block.
     f = env_force(field, [[30.5, 60.5]], [[2.0, 0.0]])[0]
-    torch.testing.assert_close(f, torch.tensor(inverse_distance([30.5, 60.5], (65.0, 45.0)), dtype=F64))
-    # ... and 26 px below the block's bottom row, rows [35, 85) no longer reach... still do;
-    # at (30.5, 75.5) rows [50, 100) miss the block (rows 40..49).
+    torch.testing.assert_close(
+        f, torch.tensor(inverse_distance([30.5, 60.5], (65.0, 45.0)), dtype=F64)
+    )
+    # At (30.5, 75.5) the centred rows [50, 100) miss the block (rows 40..49).
     f = env_force(field, [[30.5, 75.5]], [[2.0, 0.0]])[0]
     assert torch.equal(f, torch.zeros(2, dtype=F64))
 
@@ -289,9 +300,7 @@ def test_weak_pixels_weigh_lambda_weak() -> None:
     p = [45.5, 50.5]
     f = env_force(field, [p], [[1.0, 1.0]], lambda_weak=0.2)[0]  # box cols [45, 95) rows [50, 100)
     # Only obstacle rows >= 50 count: none. Weak: whole block.
-    torch.testing.assert_close(
-        f, 0.2 * torch.tensor(inverse_distance(p, (65.0, 65.0)), dtype=F64)
-    )
+    torch.testing.assert_close(f, 0.2 * torch.tensor(inverse_distance(p, (65.0, 65.0)), dtype=F64))
     p = [45.5, 35.5]  # box rows [35, 85): both blocks, two separate centroids
     f = env_force(field, [p], [[1.0, 1.0]], lambda_weak=0.2)[0]
     expected = np.array(inverse_distance(p, BLOCK_CENTROID)) + 0.2 * np.array(
@@ -419,8 +428,12 @@ def test_gradcheck_pedestrian_repulsion_wrt_positions() -> None:
     def f(p, k):
         offset = p[pairs0.env, pairs0.agent] - p[pairs0.env, pairs0.other]
         pairs = NeighbourPairs(
-            pairs0.env, pairs0.agent, pairs0.other, offset,
-            torch.linalg.vector_norm(offset, dim=-1), 6,
+            pairs0.env,
+            pairs0.agent,
+            pairs0.other,
+            offset,
+            torch.linalg.vector_norm(offset, dim=-1),
+            6,
         )
         return pedestrian_repulsion(pairs, k, R_COL, 1, 6)
 
@@ -429,7 +442,9 @@ def test_gradcheck_pedestrian_repulsion_wrt_positions() -> None:
     pairs = find_neighbours(pos, vel, alive, R_COL, math.pi / 3, 25)
     out = pedestrian_repulsion(pairs, k.detach(), R_COL, 1, 6)
     (grad,) = torch.autograd.grad(out.sum() + (out**2).sum(), pos)
-    (grad_ref,) = torch.autograd.grad(f(pos, k.detach()).sum() + (f(pos, k.detach()) ** 2).sum(), pos)
+    (grad_ref,) = torch.autograd.grad(
+        f(pos, k.detach()).sum() + (f(pos, k.detach()) ** 2).sum(), pos
+    )
     torch.testing.assert_close(grad, grad_ref)
 
 
@@ -493,7 +508,10 @@ def test_all_forces_finite(points, coincide: bool, time_left: float, dt: float) 
         pos[:] = pos[0, 0]
     n = pos.shape[1]
     state = CrowdState(
-        pos, vel, torch.full_like(pos, 50.0), torch.full((1, n), time_left),
+        pos,
+        vel,
+        torch.full_like(pos, 50.0),
+        torch.full((1, n), time_left),
         torch.ones(1, n, dtype=torch.bool),
     )
     forces, pairs, _ = compute_forces(state, field, FixedParameters(), ForceConfig(dt=dt))

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -43,9 +45,13 @@ def ref_neighbours(pos, vel, alive, b, n, cfg: ForceConfig) -> list[int]:
         d = math.hypot(*rel)
         if not d < cfg.r_col:
             continue
-        if speed > 0 and cfg.omega < math.pi:
-            if d == 0 or not float(rel @ vel[b, n]) / (d * speed) > math.cos(cfg.omega):
-                continue
+        # A moving agent sees only inside its cone (no direction at d = 0).
+        if (
+            speed > 0
+            and cfg.omega < math.pi
+            and (d == 0 or not float(rel @ vel[b, n]) / (d * speed) > math.cos(cfg.omega))
+        ):
+            continue
         cands.append((d, j))
     return [j for _, j in sorted(cands)[: cfg.max_neighbours]]
 
@@ -108,8 +114,13 @@ def reference_step(state: dict, obstacle, weak, cfg: ForceConfig, control=None, 
                 a = control[b, n]
             new_vel[b, n] = v + cfg.dt * a  # velocity first ...
             new_pos[b, n] = p + cfg.dt * new_vel[b, n]  # ... then position with the new velocity
-    return {"goal": f_goal, "pedestrian": f_col, "environment": f_env,
-            "position": new_pos, "velocity": new_vel}
+    return {
+        "goal": f_goal,
+        "pedestrian": f_col,
+        "environment": f_env,
+        "position": new_pos,
+        "velocity": new_vel,
+    }
 
 
 @dataclasses.dataclass
@@ -128,7 +139,9 @@ class PairSource:
         return ForceParameters(self.tau.to(dtype), k.to(dtype), self.k_env.to(dtype))
 
 
+@functools.lru_cache(maxsize=8)
 def random_map(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Random rectangles and discs of obstacle and weak pixels plus scattered obstacle pixels."""
     rng = np.random.default_rng(seed)
     obstacle = np.zeros((MAP_H, MAP_W), dtype=np.uint8)
     weak = np.zeros_like(obstacle)
@@ -139,12 +152,15 @@ def random_map(seed: int) -> tuple[np.ndarray, np.ndarray]:
                 w, h = rng.integers(3, 60, 2)
                 mask[y : y + h, x : x + w] = 1
             else:
-                import cv2
-
                 cv2.circle(mask, (x, y), int(rng.integers(3, 30)), 1, -1)
     obstacle = obstacle.astype(bool) | (rng.random((MAP_H, MAP_W)) < 0.01)  # scattered pixels
     weak = weak.astype(bool) & ~obstacle
     return obstacle, weak
+
+
+@functools.lru_cache(maxsize=4)
+def _random_field(seed: int) -> ObstacleField:
+    return ObstacleField(*random_map(seed))
 
 
 def random_crowd(seed: int, b: int, n: int):
@@ -183,9 +199,18 @@ def test_step_matches_reference(n: int, dtype) -> None:
     result = step(state, field, PairSource(tau, k_env), cfg)
     p, v, g, tl, al, ta, ke = _numpy(pos, vel, goal, time_left, alive, tau, k_env)
     ref = reference_step(
-        {"position": p, "velocity": v, "goal": g, "time_left": tl, "alive": al, "tau": ta,
-         "k_env": ke},
-        obstacle, weak, cfg,
+        {
+            "position": p,
+            "velocity": v,
+            "goal": g,
+            "time_left": tl,
+            "alive": al,
+            "tau": ta,
+            "k_env": ke,
+        },
+        obstacle,
+        weak,
+        cfg,
     )
     # Every force term is exercised.
     assert np.abs(ref["pedestrian"]).max() > 1 and np.abs(ref["environment"]).max() > 1
@@ -310,13 +335,27 @@ def test_controlled_agent_follows_control_exactly() -> None:
 
 
 def test_control_without_mask_drives_every_alive_agent() -> None:
-    state = _state([[100.0, 100.0], [300.0, 100.0]], [[1.0, 0.0], [0.0, 0.0]],
-                   [[500.0, 100.0], [0.0, 0.0]], alive=[True, False])
+    state = _state(
+        [[100.0, 100.0], [300.0, 100.0]],
+        [[1.0, 0.0], [0.0, 0.0]],
+        [[500.0, 100.0], [0.0, 0.0]],
+        alive=[True, False],
+    )
     control = torch.tensor([[[2.0, 2.0], [9.0, 9.0]]], dtype=F64)
     res = step(state, _free_field(), FixedParameters(), ForceConfig(), control=control)
     torch.testing.assert_close(res.acceleration[0, 0], control[0, 0])
-    # A dead slot is not moved even when "controlled".
-    torch.testing.assert_close(res.state.position[0, 1], state.position[0, 1])
+    # A dead slot is neither moved nor accelerated, even when listed as controlled.
+    for controlled in (None, torch.tensor([[True, True]])):
+        res = step(
+            state,
+            _free_field(),
+            FixedParameters(),
+            ForceConfig(),
+            control=control,
+            controlled=controlled,
+        )
+        torch.testing.assert_close(res.state.position[0, 1], state.position[0, 1])
+        assert torch.equal(res.acceleration[0, 1], torch.zeros(2, dtype=F64))
 
 
 def test_last_step_lands_on_goal_without_other_forces() -> None:
@@ -340,8 +379,9 @@ _velocity = st.one_of(st.just(0.0), st.floats(-500.0, 500.0, width=32))
 
 @settings(max_examples=80, deadline=None, derandomize=True)
 @given(
-    agents=st.lists(st.tuples(_coord, _coord, _velocity, _velocity, st.booleans()),
-                    min_size=1, max_size=10),
+    agents=st.lists(
+        st.tuples(_coord, _coord, _velocity, _velocity, st.booleans()), min_size=1, max_size=10
+    ),
     coincident=st.integers(0, 3),
     time_left=st.sampled_from([-3.0, 0.0, 1e-9, 0.4, 10.0]),
     dt=st.sampled_from([1e-6, 1e-3, 0.4, 5.0, 1e3]),
@@ -355,8 +395,7 @@ def test_one_step_is_finite(agents, coincident, time_left, dt, goal_scale) -> No
     n = pos.shape[1]
     goal = torch.full_like(pos, 300.0) * goal_scale
     state = CrowdState(pos, vel, goal, torch.full((1, n), time_left), alive)
-    field = ObstacleField(*random_map(5))
-    res = step(state, field, FixedParameters(), ForceConfig(dt=dt))
+    res = step(state, _random_field(5), FixedParameters(), ForceConfig(dt=dt))
     for t in (res.state.position, res.state.velocity, res.forces.total, res.acceleration):
         assert torch.isfinite(t).all()
     assert torch.equal(res.state.position[~alive], pos[~alive])
@@ -367,8 +406,9 @@ def test_compute_forces_zero_for_dead_and_finite_for_stack() -> None:
     pos = torch.full((1, 20, 2), 250.0)
     alive = torch.arange(20)[None] % 4 != 0
     state = CrowdState(pos, torch.zeros_like(pos), pos + 10, torch.ones(1, 20), alive)
-    forces, pairs, _ = compute_forces(state, ObstacleField(*random_map(6)), FixedParameters(),
-                                      ForceConfig())
+    forces, pairs, _ = compute_forces(
+        state, ObstacleField(*random_map(6)), FixedParameters(), ForceConfig()
+    )
     assert torch.isfinite(forces.total).all()
     assert torch.equal(forces.total[~alive], torch.zeros_like(forces.total[~alive]))
     assert len(pairs) == 15 * 14

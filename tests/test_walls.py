@@ -13,9 +13,27 @@ R = 7.5  # disc radius, px
 H, W = 200, 300
 
 
+_EDGE_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _edge_pixels(obstacle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Obstacle pixels with a free 4-neighbour (the nearest obstacle pixel to any free point
+    is one of them)."""
+    key = (obstacle.shape, hash(obstacle.tobytes()))
+    if key not in _EDGE_CACHE:
+        pad = np.pad(obstacle, 1, constant_values=True)
+        interior = pad[:-2, 1:-1] & pad[2:, 1:-1] & pad[1:-1, :-2] & pad[1:-1, 2:]
+        _EDGE_CACHE[key] = np.nonzero(obstacle & ~interior)
+    return _EDGE_CACHE[key]
+
+
 def true_distance(obstacle: np.ndarray, p) -> float:
-    """Euclidean distance from point p = (x, y) to the union of obstacle pixel squares."""
-    rows, cols = np.nonzero(obstacle)
+    """Euclidean distance from point p = (x, y) to the union of obstacle pixel squares
+    (0 when p lies on an obstacle pixel)."""
+    col, row = int(np.floor(p[0])), int(np.floor(p[1]))
+    if 0 <= row < obstacle.shape[0] and 0 <= col < obstacle.shape[1] and obstacle[row, col]:
+        return 0.0
+    rows, cols = _edge_pixels(obstacle)
     zero = np.zeros(cols.shape, dtype=float)
     dx = np.maximum.reduce([cols - p[0], zero, p[0] - (cols + 1)])
     dy = np.maximum.reduce([rows - p[1], zero, p[1] - (rows + 1)])
@@ -134,9 +152,7 @@ def test_no_effect_far_from_obstacles() -> None:
     wall = WallConstraint(obs)
     g = torch.Generator().manual_seed(2)
     pos = torch.rand(2, 400, 2, generator=g) * torch.tensor([W, H])
-    keep = torch.tensor(
-        [[true_distance(obs, p) > R + 1.0 for p in env.numpy()] for env in pos]
-    )
+    keep = torch.tensor([[true_distance(obs, p) > R + 1.0 for p in env.numpy()] for env in pos])
     pos = pos[:, keep.all(0)]  # same agents in both envs
     vel = torch.randn(pos.shape, generator=g) * 20
     new_pos, new_vel = _project(wall, pos, vel, passes=2)

@@ -130,6 +130,7 @@ def rollout_windows(
     teacher_forced: bool = False,
     alpha_fn: AlphaFn | None = None,
     config: NSPConfig | None = None,
+    one_step: bool = False,
 ) -> Tensor:
     """Predict frames 8..19 of every window. Returns ``[A, 12, 2]`` absolute positions, px.
 
@@ -142,6 +143,8 @@ def rollout_windows(
         teacher_forced: neighbours take their ground-truth states at every step (training).
         alpha_fn: optional stochastic term added to each predicted position (the CVAE).
         config: hyperparameters (r_col, omega, r_env, dt, ...); the model's own by default.
+        one_step: every step starts again from the ground-truth state (and feeds it to the
+            LSTMs), so each output is a one-step prediction p-bar (CVAE training, spec 4).
     """
     if config is None:
         if not isinstance(model, NSPModel):
@@ -211,12 +214,17 @@ def rollout_windows(
                 fields, batch.scene_index, absolute, v, theta.k_env, cfg.r_env, cfg.lambda_weak
             )
         p_next, v_next = semi_implicit_euler(p, v, accel, dt)
+        p_bar = p_next
         if alpha_fn is not None:
             alpha = alpha_fn(t - obs + 1, history, p_next + origin)
             p_new = p_next + alpha
             v_next = (p_new - p) / dt  # spec 3: velocity by finite difference after alpha
             p_next = p_new
+        if one_step:
+            p_next, v_next = local[:, t + 1], velocities[:, t + 1]
+            predicted.append(p_bar + origin)
+        else:
+            predicted.append(p_next + origin)
         p, v = p_next, v_next
         history = torch.cat([history[:, 1:], (p + origin)[:, None]], 1)
-        predicted.append(p + origin)
     return torch.stack(predicted, 1)

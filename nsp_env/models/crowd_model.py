@@ -1,0 +1,90 @@
+"""The trained NSP networks as the environment's parameter source (tau, k_nj, k_env each step).
+
+NSP is trained on 20-frame windows: 8 observed frames warm its LSTMs up and positions are
+expressed relative to the window's first frame. A simulated pedestrian has no such history, and
+an episode lasts far longer than 12 steps, so (documented choices):
+
+* **Warm-up at reset**: a synthetic straight-line history at the start velocity, p(-7 + m) =
+  p - (7 - m) dt v for m = 1..7, is fed to both LSTMs, and the origin is its first point.
+* **Receding window**: every ``window`` steps (12, the prediction horizon NSP is trained on) the
+  LSTMs are zeroed and warmed up again on each agent's actual last 8 positions, which also become
+  its new origin. This keeps the inputs in the range the networks were trained on.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from nsp_env.models.networks import LSTMState, NSPModel
+from nsp_env.physics.neighbours import NeighbourPairs
+from nsp_env.physics.parameters import ForceParameters
+from nsp_env.physics.state import CrowdState
+
+
+class NSPCrowdModel:
+    """A `ParameterSource` backed by a trained `NSPModel` (batched over all agents)."""
+
+    def __init__(self, model: NSPModel, window: int = 12):
+        self.model = model.eval()
+        self.config = model.config
+        self.window = int(window)
+        self._history: Tensor | None = None
+
+    # -- state -----------------------------------------------------------------------------
+    def _warm(self, history: Tensor) -> None:
+        """Zero the LSTMs and feed frames 1..7 of ``history`` ``[A, 8, 2]`` (absolute px)."""
+        dt = self.config.dt
+        a = history.shape[0]
+        self.origin = history[:, 0]
+        local = history - self.origin[:, None]
+        velocity = torch.zeros_like(local)
+        velocity[:, 1:] = (history[:, 1:] - history[:, :-1]) / dt
+        goal_enc, col_enc = self.model.goal.encoder, self.model.collision.encoder
+        g: LSTMState = goal_enc.initial_state(a, history)
+        c: LSTMState = col_enc.initial_state(a, history)
+        for m in range(1, history.shape[1]):
+            g = goal_enc(local[:, m], velocity[:, m], g)
+            c = col_enc(local[:, m], velocity[:, m], c)
+        self.goal_state, self.col_state = g, c
+        self.steps_since_warm = 0
+
+    @torch.no_grad()
+    def reset(self, state: CrowdState, env_mask: Tensor | None = None) -> None:
+        """Warm up on a straight-line history at each agent's start velocity."""
+        position = state.position.reshape(-1, 2)
+        velocity = state.velocity.reshape(-1, 2)
+        lag = torch.arange(7, -1, -1, dtype=position.dtype, device=position.device)  # 7 .. 0
+        history = position[:, None] - lag[None, :, None] * self.config.dt * velocity[:, None]
+        if env_mask is not None and self._history is not None:
+            keep = ~env_mask.repeat_interleave(state.n_agents)
+            history = torch.where(keep[:, None, None], self._history, history)
+        self._history = history
+        self._warm(history)
+        self._fresh = True  # the current state is the history's last frame, already fed
+
+    # -- parameters ------------------------------------------------------------------------
+    @torch.no_grad()
+    def parameters(self, state: CrowdState, pairs: NeighbourPairs) -> ForceParameters:
+        """tau for every agent and k_nj for every pair, from the current state."""
+        if self._history is None or self._history.shape[0] != state.n_envs * state.n_agents:
+            self.reset(state)
+        position = state.position.reshape(-1, 2)
+        velocity = state.velocity.reshape(-1, 2)
+        if self._fresh:
+            self._fresh = False
+        else:
+            self._history = torch.cat([self._history[:, 1:], position[:, None]], 1)
+            self.steps_since_warm += 1
+            if self.steps_since_warm >= self.window:
+                self._warm(self._history)  # receding window: the last 8 frames, new origin
+            else:
+                local = position - self.origin
+                self.goal_state = self.model.goal.encoder(local, velocity, self.goal_state)
+                self.col_state = self.model.collision.encoder(local, velocity, self.col_state)
+        goal = state.goal.reshape(-1, 2) - self.origin
+        tau = self.model.goal.tau(self.goal_state, goal).view(state.n_envs, state.n_agents)
+        agent, other = pairs.flat_agent_index, pairs.flat_other_index
+        neighbour_state = torch.cat([position[other] - self.origin[agent], velocity[other]], -1)
+        k = self.model.collision.k(self.col_state, agent, neighbour_state)
+        return ForceParameters(tau=tau, k_pair=k, k_env=self.model.k_env.detach())
