@@ -98,7 +98,11 @@ def _keep_nearest(mask: Tensor, distance: Tensor, k: int, index: Tensor | None =
 
 
 def find_neighbours_dense(
-    position: Tensor, velocity: Tensor, alive: Tensor, r_col: float, omega: float,
+    position: Tensor,
+    velocity: Tensor,
+    alive: Tensor,
+    r_col: float,
+    omega: float,
     max_neighbours: int,
 ) -> NeighbourPairs:
     """All-pairs search, O(N^2) time and memory: the reference, and fastest for small N."""
@@ -120,7 +124,11 @@ _CELL_OFFSETS = [(dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
 
 
 def find_neighbours_grid(
-    position: Tensor, velocity: Tensor, alive: Tensor, r_col: float, omega: float,
+    position: Tensor,
+    velocity: Tensor,
+    alive: Tensor,
+    r_col: float,
+    omega: float,
     max_neighbours: int,
 ) -> NeighbourPairs:
     """Cell-list search on a grid of r_col cells: O(N M) time and memory, M = max cell load.
@@ -206,5 +214,7 @@ def find_neighbours(
     Dispatches to the all-pairs search for small crowds and the cell-list search for large ones;
     both give the same pairs (tests check this).
     """
-    search = find_neighbours_dense if position.shape[1] <= DENSE_MAX_AGENTS else find_neighbours_grid
+    search = (
+        find_neighbours_dense if position.shape[1] <= DENSE_MAX_AGENTS else find_neighbours_grid
+    )
     return search(position, velocity, alive, r_col, omega, max_neighbours)

@@ -1,6 +1,6 @@
 """One NSP-SFM step for every agent of every environment (paper eqs. 3-6, spec 2-3).
 
-    a = F_goal + F_col + F_env,    v' = v + dt a,    p' = p + dt v'    (+ alpha, then v' by FD)
+a = F_goal + F_col + F_env,    v' = v + dt a,    p' = p + dt v'    (+ alpha, then v' by FD)
 """
 
 from __future__ import annotations
@@ -50,7 +50,11 @@ def compute_forces(
 ) -> tuple[Forces, NeighbourPairs, ForceParameters]:
     """F_goal, F_col and F_env of the current state, with theta from ``source``."""
     pairs = find_neighbours(
-        state.position, state.velocity, state.alive, config.r_col, config.omega,
+        state.position,
+        state.velocity,
+        state.alive,
+        config.r_col,
+        config.omega,
         config.max_neighbours,
     )
     theta = source.parameters(state, pairs)
@@ -61,7 +65,11 @@ def compute_forces(
     f_goal = goal_attraction(state.velocity, v_des, theta.tau)
     f_col = pedestrian_repulsion(pairs, theta.k_pair, config.r_col, state.n_envs, state.n_agents)
     f_env = field.repulsion(
-        state.position, state.velocity, theta.k_env, config.r_env, config.lambda_weak,
+        state.position,
+        state.velocity,
+        theta.k_env,
+        config.r_env,
+        config.lambda_weak,
         config.min_env_distance,
     )
     zero = torch.zeros((), dtype=f_goal.dtype, device=f_goal.device)

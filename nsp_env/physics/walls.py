@@ -29,8 +29,9 @@ class WallConstraint:
         free = (~obstacle).astype(np.uint8)
         # Distance of each free pixel centre to the nearest obstacle pixel, and vice versa.
         outside = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        inside = cv2.distanceTransform((~free.astype(bool)).astype(np.uint8), cv2.DIST_L2,
-                                       cv2.DIST_MASK_PRECISE)
+        inside = cv2.distanceTransform(
+            (~free.astype(bool)).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+        )
         # The transforms measure centre to centre; the boundary lies half a pixel before the
         # nearest pixel of the other kind, so shift both sides by 0.5 to make it the zero level.
         sdf = np.where(obstacle, 0.5 - inside, outside - 0.5).astype(np.float32)

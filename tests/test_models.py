@@ -1,0 +1,180 @@
+"""NSP networks, checkpoints, window rollouts and evaluation: shapes, bounds, round trips, golden
+numbers on the real NSP SDD test windows."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from nsp_env.models.checkpoint import SCHEMA_VERSION, CheckpointError, load_nsp, save_nsp
+from nsp_env.models.config import NSPConfig
+from nsp_env.models.crowd_model import NSPCrowdModel
+from nsp_env.models.cvae import AlphaCVAE
+from nsp_env.models.networks import NSPModel
+from nsp_env.models.window_rollout import FixedTheta, Forces, rollout_windows
+
+
+@pytest.fixture(scope="module")
+def model() -> NSPModel:
+    torch.manual_seed(0)
+    return NSPModel(NSPConfig.for_dataset("sdd"))
+
+
+def test_network_shapes_and_bounds(model: NSPModel) -> None:
+    a = 37
+    state = model.goal.encoder.initial_state(a, torch.zeros(1))
+    for _ in range(3):
+        state = model.goal.encoder(torch.randn(a, 2) * 100, torch.randn(a, 2) * 30, state)
+    tau = model.goal.tau(state, torch.randn(a, 2) * 300)
+    assert tau.shape == (a,)
+    assert (tau > 0.4).all() and (tau < 1.4).all()  # sigmoid + 0.4 (spec 2.1)
+    col = model.collision.encoder.initial_state(a, torch.zeros(1))
+    agent = torch.randint(a, (90,))
+    k = model.collision.k(col, agent, torch.randn(90, 4) * 50)
+    assert k.shape == (90,) and (k > 0).all() and (k < 100).all()  # 100 sigmoid (SDD)
+    assert float(model.k_env) == 65.0
+    eth = NSPModel(NSPConfig.for_dataset("eth"))
+    assert eth.config.k_a == 50.0 and eth.config.tau_b == 0.1 and eth.config.r_col == 75.0
+
+
+def test_cvae_shapes_and_seeded_sampling() -> None:
+    cvae = AlphaCVAE(NSPConfig())
+    history = torch.cumsum(torch.randn(20, 8, 2), 1)
+    alpha_hat, mu, logvar = cvae(history, torch.randn(20, 2))
+    assert alpha_hat.shape == (20, 2) and mu.shape == (20, 16) and logvar.shape == (20, 16)
+    a = cvae.sample(history, torch.Generator().manual_seed(1))
+    b = cvae.sample(history, torch.Generator().manual_seed(1))
+    c = cvae.sample(history, torch.Generator().manual_seed(2))
+    assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_checkpoint_round_trip(tmp_path: Path, model: NSPModel) -> None:
+    cvae = AlphaCVAE(model.config)
+    path = save_nsp(tmp_path / "m.safetensors", model, cvae, card={"note": "test"})
+    loaded, loaded_cvae, card = load_nsp(path)
+    assert card == {"note": "test"}
+    assert loaded.config == model.config
+    for a, b in zip(model.state_dict().values(), loaded.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    assert loaded_cvae is not None
+    assert not list(tmp_path.glob(".m.safetensors.*"))  # no temporary file left behind
+
+
+def test_checkpoint_errors(tmp_path: Path, model: NSPModel) -> None:
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_nsp(tmp_path / "missing.safetensors")
+    path = save_nsp(tmp_path / "m.safetensors", model)
+    data = path.read_bytes()
+    truncated = tmp_path / "truncated.safetensors"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_nsp(truncated)
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"\x00" * 64)
+    with pytest.raises(CheckpointError, match="not a safetensors checkpoint"):
+        load_nsp(garbage)
+    pickled = tmp_path / "evil.pt"
+    torch.save({"x": 1}, pickled)
+    with pytest.raises(CheckpointError):
+        load_nsp(pickled)
+
+    from safetensors.torch import load_file, save_file
+
+    tensors = load_file(str(path))
+    header = json.loads(path.read_bytes()[8 : 8 + int.from_bytes(data[:8], "little")])
+    meta = header["__metadata__"]
+    wrong_version = tmp_path / "v99.safetensors"
+    save_file(tensors, str(wrong_version), metadata={**meta, "schema_version": "99"})
+    with pytest.raises(CheckpointError, match=f"version 99.*reads version {SCHEMA_VERSION}"):
+        load_nsp(wrong_version)
+    config = json.loads(meta["config"])
+    config["hidden_dim"] = 128
+    mismatch = tmp_path / "mismatch.safetensors"
+    save_file(tensors, str(mismatch), metadata={**meta, "config": json.dumps(config)})
+    with pytest.raises(CheckpointError, match="do not match the architecture"):
+        load_nsp(mismatch)
+
+
+def test_crowd_model_drives_the_simulator(model: NSPModel) -> None:
+    from nsp_env.env import CrowdConfig, CrowdSimulator
+    from nsp_env.scenes import load_scene
+
+    def run(seed: int) -> torch.Tensor:
+        sim = CrowdSimulator(
+            load_scene("plaza"),
+            CrowdConfig(n_agents=30),
+            crowd_model=NSPCrowdModel(model),
+            force_config=model.config.force_config(max_desired_speed=2.5 / 0.04),
+        )
+        sim.reset(seed=seed)
+        for _ in range(30):  # past the 12-step receding-window re-warm
+            outcome = sim.step()
+            tau = outcome.physics.parameters.tau
+            assert ((tau > 0.4) & (tau < 1.4)).all()
+        return sim.state.position
+
+    a, b = run(0), run(0)
+    assert torch.isfinite(a).all() and torch.equal(a, b)
+
+
+# -- on the real NSP SDD test windows ----------------------------------------------------------
+@pytest.fixture(scope="module")
+def sdd_test(data_root: Path):
+    from nsp_env.datasets import load_nsp_split
+    from nsp_env.training.data import sdd_fields
+
+    batch = load_nsp_split(data_root, "test")
+    return batch, sdd_fields(batch, data_root)
+
+
+@pytest.mark.data
+def test_golden_baselines_on_nsp_test(sdd_test) -> None:
+    """The data README's reference numbers, reproduced: constant velocity 16.07 / 31.90 and the
+    straight line to the best of 20 Y-net goals 6.79 / 10.68 (px)."""
+    from nsp_env.evaluation.sdd import evaluate_sdd
+
+    batch, fields = sdd_test
+    rows = {r.method: r for r in evaluate_sdd(batch, fields, model=None)}
+    cv, line = rows["constant velocity"], rows["straight line to goal"]
+    assert cv.ade == pytest.approx(16.07, abs=0.01) and cv.fde == pytest.approx(31.90, abs=0.01)
+    assert line.ade == pytest.approx(6.79, abs=0.01) and line.fde == pytest.approx(10.68, abs=0.01)
+    sf = rows["social force k=25 (hand-tuned)"]
+    assert 6.5 < sf.ade < 9.0  # the paper: 8.32 / 10.97 (our F_env geometry differs)
+
+
+@pytest.mark.data
+def test_training_step_lowers_the_loss(sdd_test) -> None:
+    batch, fields = sdd_test
+    sub = batch.select(batch.window_id <= batch.window_id[200])
+    torch.manual_seed(0)
+    model = NSPModel(NSPConfig.for_dataset("sdd"))
+    optimiser = torch.optim.Adam([*model.collision.parameters(), model.k_env], lr=1e-3)
+    losses = []
+    for _ in range(12):
+        pred = rollout_windows(model, sub, fields=fields, teacher_forced=True)
+        loss = torch.nn.functional.mse_loss(pred, sub.positions[:, 8:])
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        losses.append(float(loss))
+    assert losses[-1] < losses[0]
+
+
+@pytest.mark.data
+def test_fixed_theta_rollout_matches_goal_only_physics(sdd_test) -> None:
+    """With F_col and F_env off and constant tau, the rollout is the closed-form relaxation."""
+    batch, _ = sdd_test
+    sub = batch.select(torch.arange(50))
+    pred = rollout_windows(
+        FixedTheta(0.5, 0.0, 0.0), sub, forces=Forces(False, False), config=NSPConfig()
+    )
+    p, v = sub.positions[:, 7].clone(), sub.velocities[:, 7].clone()
+    goal = sub.goals_oracle
+    for step, t in enumerate(range(7, 19)):
+        v_des = (goal - p) / ((19 - t) * 0.4)
+        v = v + 0.4 * (v_des - v) / 0.5
+        p = p + 0.4 * v
+        torch.testing.assert_close(pred[:, step], p, rtol=1e-5, atol=1e-3)
