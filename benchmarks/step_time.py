@@ -43,7 +43,7 @@ def measure(n_agents: int, n_envs: int, repeats: int, scene_name: str = "plaza")
         free = ~scene.obstacle_mask
         rows, cols = np.nonzero(free)
         g = np.random.default_rng(0)
-        pick = g.choice(len(rows), size=(n_envs, n_agents), replace=False if n_envs == 1 else True)
+        pick = g.choice(len(rows), size=(n_envs, n_agents), replace=n_envs > 1)
         pos = np.stack([cols[pick], rows[pick]], -1) + 0.5
         sim.reset(seed=0, positions_px=torch.tensor(pos, dtype=torch.float32))
     else:
@@ -80,7 +80,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rows = [measure(n, 1, args.repeats) for n in args.agents]
-    print(f"torch {torch.__version__}, {args.threads} threads, plaza, B = 1, median ms per 0.4 s step")
+    print(
+        f"torch {torch.__version__}, {args.threads} threads, plaza, B = 1, "
+        "median ms per 0.4 s step"
+    )
     print(f"| {'N':>5} | {'physics':>8} | {'simulator':>9} | {'+obs':>8} |")
     print(f"|{'-' * 7}|{'-' * 10}|{'-' * 11}|{'-' * 10}|")
     for r in rows:

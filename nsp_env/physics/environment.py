@@ -2,7 +2,7 @@
 
 Paper form, as this project implements it:
 
-    F_env = k_env (p - p_obs) / ||p - p_obs||^2  +  lambda_weak k_env (p - p_weak) / ||p - p_weak||^2
+    F_env = k_env (p - p_obs) / ||p - p_obs||^2 + lambda_weak k_env (p - p_weak) / ||p - p_weak||^2
 
 where p_obs (p_weak) is the centroid of the obstacle (weakly repulsive) pixel centres inside the
 agent's view box, a square of side r_env. Geometry (documented choices):

@@ -18,7 +18,7 @@ class Integrator(Protocol):
 def semi_implicit_euler(
     position: Tensor, velocity: Tensor, acceleration: Tensor, dt: float
 ) -> tuple[Tensor, Tensor]:
-    """v' = v + dt a, then p' = p + dt v' (paper section 3.2, spec 3): stable for stiff repulsion."""
+    """v' = v + dt a, then p' = p + dt v' (paper 3.2, spec 3): stable for stiff repulsion."""
     velocity = velocity + dt * acceleration
     return position + dt * velocity, velocity
 

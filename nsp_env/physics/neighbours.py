@@ -59,7 +59,7 @@ def neighbour_mask(
     r_col: float,
     omega: float,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Dense candidate test. Returns (mask ``[B, N, N]``, offset r_nj ``[B, N, N, 2]``, d ``[B, N, N]``)."""
+    """Dense candidate test: (mask ``[B, N, N]``, r_nj ``[B, N, N, 2]``, d ``[B, N, N]``)."""
     offset = position[:, :, None, :] - position[:, None, :, :]  # r_nj = p_n - p_j
     distance = torch.linalg.vector_norm(offset, dim=-1)
     n = position.shape[1]
