@@ -77,18 +77,34 @@ class WallConstraint:
         normal = torch.where(norm > 1e-6, normal / norm.clamp_min(1e-6), 0.0)
         return sdf, normal, inside
 
+    def _nearest_sdf(self, position: Tensor) -> Tensor:
+        """Signed distance at the pixel under each position (one gather; within 1 px of exact)."""
+        col = torch.floor(position[..., 0]).to(torch.int64).clamp(0, self.width - 1)
+        row = torch.floor(position[..., 1]).to(torch.int64).clamp(0, self.height - 1)
+        return self.sdf[row * self.width + col]
+
     def project(
         self, position: Tensor, velocity: Tensor, radius_px: float, alive: Tensor
     ) -> tuple[Tensor, Tensor]:
         """Push discs that overlap obstacles out along the normal; drop inward velocity."""
         if not self.has_obstacles:
             return position, velocity
-        sdf, normal, inside = self.lookup(position.detach())
+        shape = position.shape
+        flat_p, flat_v = position.reshape(-1, 2), velocity.reshape(-1, 2)
+        # Cheap pre-filter: only discs within reach of an obstacle need the bilinear lookup.
+        near = (self._nearest_sdf(flat_p.detach()) < radius_px + 1.5) & alive.reshape(-1)
+        rows = near.nonzero(as_tuple=True)[0]
+        if rows.numel() == 0:
+            return position, velocity
+        p, v = flat_p[rows], flat_v[rows]
+        sdf, normal, inside = self.lookup(p.detach())
         depth = (radius_px - sdf).clamp_min(0.0)
-        active = (depth > 0) & inside & alive
+        active = (depth > 0) & inside
         if not bool(active.any()):
             return position, velocity
         push = torch.where(active.unsqueeze(-1), normal * depth.unsqueeze(-1), 0.0)
-        inward = (velocity * normal).sum(-1).clamp_max(0.0)
-        velocity = velocity - torch.where(active, inward, 0.0).unsqueeze(-1) * normal
-        return position + push, velocity
+        inward = (v * normal).sum(-1).clamp_max(0.0)
+        v = v - torch.where(active, inward, 0.0).unsqueeze(-1) * normal
+        position = flat_p.index_put((rows,), p + push).view(shape)
+        velocity = flat_v.index_put((rows,), v).view(shape)
+        return position, velocity
