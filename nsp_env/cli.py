@@ -271,6 +271,26 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="evaluate a training run and ship its checkpoint with a model card",
+        description="Evaluate the final checkpoint of a run on the validation and test windows "
+        "and write nsp_env/checkpoints/<name>.safetensors plus <name>.md (the model card).",
+    )
+    p.add_argument("--run", type=Path, default=Path("runs/sdd"), help="training run folder")
+    p.add_argument("--name", default="sdd", help="name of the shipped checkpoint")
+    p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
+    p.set_defaults(func=_run_export)
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    from nsp_env.training.export import export_checkpoint
+
+    print(f"wrote {export_checkpoint(args.run, args.name, args.data)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``nsp-env`` with all its subcommands."""
     parser = argparse.ArgumentParser(
@@ -286,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenes(sub)
     _add_train(sub)
     _add_evaluate(sub)
+    _add_export(sub)
     return parser
 
 
