@@ -36,7 +36,12 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "--steps", type=_positive_int, default=150, help="steps of 0.4 s (default 150 = 60 s)"
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--model", default="sf25", choices=["sf25", "sf50"], help="crowd model")
+    p.add_argument(
+        "--model",
+        default=None,
+        help="crowd model: nsp (the shipped SDD checkpoint; the default once "
+        "shipped), sf25, sf50, or nsp:<checkpoint path>",
+    )
     p.add_argument("--out", type=Path, default=Path("nsp_env_demo"), help="output folder")
     p.add_argument("--no-video", action="store_true", help="skip rendering the video")
     p.add_argument(
@@ -51,15 +56,19 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _run_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from nsp_env.crowd_models import make_crowd_model
     from nsp_env.env import CrowdConfig, CrowdSimulator
-    from nsp_env.physics import SOCIAL_FORCE_PRESETS
+    from nsp_env.models.registry import shipped_checkpoints
     from nsp_env.render import render_frame, write_video
     from nsp_env.rollout import run_rollout
     from nsp_env.scenes import load_scene
 
     scene = load_scene(args.scene)
     config = CrowdConfig(n_agents=args.agents, max_steps=args.steps, contact_mode=args.contact_mode)
-    sim = CrowdSimulator(scene, config, crowd_model=SOCIAL_FORCE_PRESETS[args.model])
+    if args.model is None:
+        args.model = "nsp" if "sdd" in shipped_checkpoints() else "sf25"
+    crowd_model, force_config = make_crowd_model(args.model, scene, config)
+    sim = CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
 
     def draw(s: CrowdSimulator):
         t = s.step_count * s.config.dt
@@ -82,7 +91,7 @@ def _run_demo(args: argparse.Namespace) -> int:
         "steps": int(rollout.positions.shape[0] - 1),
         "dt_s": config.dt,
         "model": args.model,
-        "model_parameters": dataclasses.asdict(SOCIAL_FORCE_PRESETS[args.model]),
+        "force_config": dataclasses.asdict(force_config),
         "seed": args.seed,
         "agent_radius_px": sim.radius_px,
         "collision_rate_episode": float(rollout.episode_collision_rate()[0]),

@@ -1,0 +1,46 @@
+"""Crowd models by name: what drives the pedestrians of a `CrowdSimulator`.
+
+* ``"sf25"``, ``"sf50"``: the hand-tuned social force (tau 0.5 s, k_nj 25 / 50, k_env 65).
+* ``"nsp"``: the shipped SDD NSP checkpoint; ``"nsp:<name or path.safetensors>"`` another one.
+
+NSP checkpoints are trained in SDD pixels (about 0.03-0.04 m/px), so they apply to SDD-scale
+scenes (the built-ins at 0.04 m/px and ``sdd/*``); the physics hyperparameters (r_col, r_env, ...)
+come from the checkpoint's own config.
+"""
+
+from __future__ import annotations
+
+from nsp_env.env.config import CrowdConfig
+from nsp_env.physics.config import ForceConfig, force_config_for
+from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
+from nsp_env.scenes.scene import Scene
+
+CROWD_MODELS = ("sf25", "sf50", "nsp")
+
+
+def make_crowd_model(
+    name: str, scene: Scene, config: CrowdConfig
+) -> tuple[ParameterSource, ForceConfig]:
+    """(parameter source, force hyperparameters) for a crowd model name on a scene."""
+    cap = config.max_desired_speed_mps
+    cap_px = None if cap is None else cap / scene.metres_per_pixel
+    if name in SOCIAL_FORCE_PRESETS:
+        force = force_config_for(scene.hyperparameter_set, dt=config.dt, max_desired_speed=cap_px)
+        return SOCIAL_FORCE_PRESETS[name], force
+    if name == "nsp" or name.startswith("nsp:"):
+        from nsp_env.models.checkpoint import load_nsp
+        from nsp_env.models.crowd_model import NSPCrowdModel
+        from nsp_env.models.registry import resolve_checkpoint
+
+        checkpoint = name.partition(":")[2] or "sdd"
+        model, _, _ = load_nsp(resolve_checkpoint(checkpoint))
+        if abs(model.config.dt - config.dt) > 1e-9:
+            raise ValueError(
+                f"the NSP checkpoint was trained at dt = {model.config.dt} s; run the crowd "
+                f"at that time step (CrowdConfig.dt is {config.dt} s)"
+            )
+        return NSPCrowdModel(model), model.config.force_config(max_desired_speed=cap_px)
+    raise ValueError(
+        f"unknown crowd model {name!r}; choose one of {', '.join(CROWD_MODELS)} "
+        "or nsp:<checkpoint name or .safetensors path>"
+    )
