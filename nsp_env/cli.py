@@ -59,7 +59,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     from nsp_env.crowd_models import make_crowd_model
     from nsp_env.env import CrowdConfig, CrowdSimulator
     from nsp_env.models.registry import shipped_checkpoints
-    from nsp_env.render import render_frame, write_video
+    from nsp_env.render.record import record_rollout
     from nsp_env.rollout import run_rollout
     from nsp_env.scenes import load_scene
 
@@ -70,19 +70,16 @@ def _run_demo(args: argparse.Namespace) -> int:
     crowd_model, force_config = make_crowd_model(args.model, scene, config)
     sim = CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
 
-    def draw(s: CrowdSimulator):
-        t = s.step_count * s.config.dt
-        alive = int(s.state.alive[0].sum())
-        return render_frame(
-            scene, **s.render_arrays(), text=f"{scene.name}  t = {t:5.1f} s  walking: {alive}"
-        )
-
     start = time.perf_counter()
-    rollout = run_rollout(
-        sim, args.steps, seed=args.seed, render=None if args.no_video else draw, progress=True
-    )
-    wall = time.perf_counter() - start
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.no_video:
+        rollout = run_rollout(sim, args.steps, seed=args.seed, progress=True)
+        video = None
+    else:
+        video, rollout = record_rollout(
+            sim, args.out / "demo.mp4", args.steps, seed=args.seed, progress=True
+        )
+    wall = time.perf_counter() - start
     two_r = 2 * sim.radius_px
     windows = rollout.window_collision_rates(two_r)
     summary = {
@@ -101,8 +98,7 @@ def _run_demo(args: argparse.Namespace) -> int:
         "mean_time_to_goal_s": float(rollout.time_to_goal()[0]),
         "wall_time_s": round(wall, 2),
     }
-    if rollout.frames:
-        video = write_video(rollout.frames, args.out / "demo.mp4", fps=10)
+    if video is not None:
         summary["video"] = str(video)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(
@@ -178,6 +174,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-minutes", type=float, default=None, help="wall-time budget per stage")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
+    p.add_argument(
+        "--limit-agents",
+        type=_positive_int,
+        default=None,
+        help="use only about this many pedestrians per split (smoke tests)",
+    )
     p.set_defaults(func=_run_train)
 
 
@@ -194,6 +196,7 @@ def _run_train(args: argparse.Namespace) -> int:
         max_minutes=args.max_minutes,
         seed=args.seed,
         resume=not args.no_resume,
+        limit_agents=args.limit_agents,
     )
     return 0
 
@@ -237,7 +240,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from nsp_env.evaluation.sdd import evaluate_sdd, format_table
     from nsp_env.models.checkpoint import load_nsp
     from nsp_env.models.registry import resolve_checkpoint
-    from nsp_env.training.data import sdd_fields
+    from nsp_env.training.data import first_windows, sdd_fields
 
     model, cvae, card = load_nsp(resolve_checkpoint(args.checkpoint))
     goal_model = None
@@ -245,9 +248,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         goal_model, _, _ = load_nsp(resolve_checkpoint(args.goal_checkpoint))
     test = load_nsp_split(args.data, "test")
     if args.subset:
-        # Whole windows only, so that neighbours stay consistent.
-        keep = test.window_id <= test.window_id[min(args.subset, test.num_agents) - 1]
-        test = test.select(keep)
+        test = first_windows(test, args.subset)
     rows = evaluate_sdd(
         test,
         sdd_fields(test, args.data),

@@ -5,12 +5,27 @@ slots at once (``[B, N, 2]`` px/s^2; rows outside its slots are ignored). It rea
 (state, scene, configuration) but never mutates it; per-agent memory (recurrent state, histories)
 is kept in tensors indexed by slot, so it follows agents as they appear and leave. All randomness
 comes from the generator handed to ``reset`` (the environment's own).
+
+Optional extras a policy may have (the simulator and the helpers here look for them):
+
+* ``parameter_source``: the policy is a force model (`ForceModelPolicy`); as a background policy
+  its source becomes the simulator's crowd model and the forces are computed once per step.
+* ``alpha(sim) -> [B, N, 2] | None``: a stochastic position term (px) the simulator adds to the
+  policy's agents after integration (NSP's CVAE).
+* ``warm_start(sim, histories [B, N, L, 2])``: start per-agent memory from real observed frames
+  instead of the synthetic straight-line history used at ``reset`` (see `reset_from_histories`).
+
+This module holds the protocol, the force-model policies (`ForceModelPolicy`, `SocialForcePolicy`),
+`ConstantVelocityPolicy`, `MixedPolicy` and the shared helpers; the other policies live in
+`policies.nsp`, `policies.orca`, `policies.replay` and `policies.predictor`.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from collections.abc import Iterable, Sequence
+from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -36,7 +51,9 @@ class ForceModelPolicy:
     """Agents follow NSP-SFM forces whose theta comes from a `ParameterSource`.
 
     The simulator recognises this policy (``parameter_source``) and uses the source as its crowd
-    model directly, so forces are computed once per step.
+    model directly, so forces are computed once per step. Called directly (or inside a
+    `MixedPolicy`), ``act`` computes the forces of the whole crowd, every agent a neighbour; call
+    it once per step, since a recurrent source (NSP) advances its LSTMs on every call.
     """
 
     def __init__(self, parameter_source: ParameterSource):
@@ -59,5 +76,258 @@ class SocialForcePolicy(ForceModelPolicy):
     @classmethod
     def preset(cls, name: str) -> SocialForcePolicy:
         """``"sf25"`` or ``"sf50"``, the paper's two hand-tuned settings."""
-        p = SOCIAL_FORCE_PRESETS[name]
+        try:
+            p = SOCIAL_FORCE_PRESETS[name]
+        except KeyError:
+            raise ValueError(
+                f"unknown social force preset {name!r}; choose {', '.join(SOCIAL_FORCE_PRESETS)}"
+            ) from None
         return cls(p.tau, p.k_pair, p.k_env)
+
+
+class ConstantVelocityPolicy:
+    """Zero acceleration: every agent keeps its current velocity (the classic CV baseline).
+
+    Whatever changes the velocity outside the policy (solid walls, resolved contacts) is kept,
+    so in a closed loop an agent slides along a wall and walks on in the new direction.
+    """
+
+    def reset(self, sim: CrowdSimulator, agents: Tensor, generator: torch.Generator) -> None:
+        """Nothing to remember."""
+
+    def act(self, sim: CrowdSimulator, agents: Tensor) -> Tensor:
+        return torch.zeros_like(sim.state.velocity)
+
+
+# -- helpers shared by the policies ----------------------------------------------------------
+def reach_acceleration(position: Tensor, velocity: Tensor, target: Tensor, dt: float) -> Tensor:
+    """The acceleration that takes semi-implicit Euler from (p, v) to ``target`` in one step.
+
+    v' = v + dt a and p' = p + dt v', so p' = target for a = ((target - p) / dt - v) / dt.
+    """
+    return ((target - position) / dt - velocity) / dt
+
+
+def clip_norm(vectors: Tensor, max_norm: float | None) -> Tensor:
+    """Scale rows ``[..., 2]`` down to at most ``max_norm`` (no-op for None / inf)."""
+    if max_norm is None or not np.isfinite(max_norm):
+        return vectors
+    norm = torch.linalg.vector_norm(vectors, dim=-1, keepdim=True)
+    return vectors * (max_norm / norm.clamp_min(max_norm))
+
+
+def straight_history(position: Tensor, velocity: Tensor, length: int, dt: float, lag0: int = 0):
+    """``[..., length, 2]`` synthetic past at constant velocity ending ``lag0`` steps ago.
+
+    Frame m is p - (length - 1 - m + lag0) dt v: the warm-up NSP and the predictors use for an
+    agent that starts without observed frames.
+    """
+    lag = torch.arange(length - 1 + lag0, lag0 - 1, -1, dtype=position.dtype, device=position.device)
+    return position.unsqueeze(-2) - (lag * dt)[:, None] * velocity.unsqueeze(-2)
+
+
+def agent_mask(spec: Any, n_envs: int, n_agents: int, device: torch.device | None = None) -> Tensor:
+    """``[B, N]`` bool from a group spec: ``[N]`` / ``[B, N]`` bool, indices, a range or a slice."""
+    if isinstance(spec, slice):
+        mask = torch.zeros(n_agents, dtype=torch.bool)
+        mask[spec] = True
+    elif isinstance(spec, Tensor | np.ndarray) and spec.dtype in (torch.bool, np.bool_):
+        mask = torch.as_tensor(spec)
+    else:
+        if isinstance(spec, Tensor | np.ndarray):
+            index = torch.as_tensor(spec)
+        else:
+            index = torch.as_tensor(list(spec) if isinstance(spec, Iterable) else [spec])
+        index = index.to(torch.int64).reshape(-1)
+        if index.numel() and (index.min() < 0 or index.max() >= n_agents):
+            raise ValueError(f"agent indices must lie in [0, {n_agents}), got {index.tolist()}")
+        mask = torch.zeros(n_agents, dtype=torch.bool)
+        mask[index] = True
+    if mask.shape == (n_agents,):
+        mask = mask.expand(n_envs, n_agents)
+    if mask.shape != (n_envs, n_agents):
+        raise ValueError(
+            f"an agent mask must be [N] = [{n_agents}] or [B, N] = [{n_envs}, {n_agents}], "
+            f"got {list(mask.shape)}"
+        )
+    return mask.to(device).clone()
+
+
+class HistoryBuffer:
+    """The last ``length`` positions of every slot, ``[B, N, length, 2]`` px, kept in step.
+
+    `sync` appends the current positions once per simulator step (by ``sim.step_count``), so it
+    may be called any number of times per step. Agents that are reset get the straight-line
+    history of `straight_history` at their current velocity, ending at their current position.
+    """
+
+    def __init__(self, length: int = 8):
+        self.length = int(length)
+        self.positions: Tensor | None = None
+        self.step = -1
+
+    def reset(self, sim: CrowdSimulator, agents: Tensor) -> None:
+        state = sim.state
+        fresh = straight_history(state.position, state.velocity, self.length, sim.config.dt)
+        compatible = (
+            self.positions is not None
+            and self.positions.shape == fresh.shape
+            and 0 <= self.step <= sim.step_count
+        )
+        if not compatible:
+            self.positions, self.step = fresh, sim.step_count
+            return
+        self.sync(sim)
+        self.positions = torch.where(agents[..., None, None], fresh, self.positions)
+
+    def sync(self, sim: CrowdSimulator) -> Tensor:
+        """Bring the buffer up to the simulator's current step; returns it."""
+        if self.positions is None:
+            raise RuntimeError("reset the policy (sim.reset or policy.reset) before acting")
+        if self.step != sim.step_count:
+            current = sim.state.position.unsqueeze(-2)
+            self.positions = torch.cat([self.positions[..., 1:, :], current], -2)
+            self.step = sim.step_count
+        return self.positions
+
+    def warm_start(self, sim: CrowdSimulator, histories: Tensor) -> None:
+        """Replace the buffer with real histories ``[B, N, L >= length, 2]`` ending now."""
+        h = expand_histories(histories, sim.n_envs, sim.n_agents)
+        if h.shape[-2] < self.length:
+            raise ValueError(f"need at least {self.length} frames per history, got {h.shape[-2]}")
+        self.positions = h[..., -self.length :, :].clone()
+        self.step = sim.step_count
+
+
+def expand_histories(histories: Tensor | np.ndarray, n_envs: int, n_agents: int) -> Tensor:
+    """``[B, N, L, 2]`` float32 from ``[B, N, L, 2]``, ``[N, L, 2]`` (shared) or ``[B * N, L, 2]``."""
+    h = torch.as_tensor(np.asarray(histories), dtype=torch.float32)
+    if h.ndim == 3 and h.shape[0] == n_agents:
+        h = h.expand(n_envs, *h.shape).clone()
+    elif h.ndim == 3 and h.shape[0] == n_envs * n_agents:
+        h = h.reshape(n_envs, n_agents, *h.shape[1:])
+    if h.ndim != 4 or h.shape[:2] != (n_envs, n_agents) or h.shape[-1] != 2:
+        raise ValueError(
+            f"histories must be [B, N, L, 2] = [{n_envs}, {n_agents}, L, 2] (or [N, L, 2]), "
+            f"got {list(h.shape)}"
+        )
+    return h
+
+
+def reset_from_histories(
+    sim: CrowdSimulator,
+    histories: Tensor | np.ndarray,
+    goals_px: Tensor | np.ndarray | None = None,
+    time_left: float | Tensor | None = None,
+    seed: int | None = None,
+    policies: Sequence[Any] = (),
+):
+    """Start an episode from real observed frames instead of synthetic warm-ups.
+
+    Resets ``sim`` with every agent at the last frame of its history (``[B, N, L, 2]`` or
+    ``[N, L, 2]``, px, L >= 2), sets its velocity to the last finite difference, optionally its
+    deadline (``time_left``, s; e.g. 12 x 0.4 s for an NSP window), and warm-starts the crowd
+    model, the background policy and ``policies`` from the histories (those without
+    ``warm_start`` are reset again at the new velocities). Returns the new state.
+    """
+    h = expand_histories(histories, sim.n_envs, sim.n_agents).to(sim.device)
+    if h.shape[-2] < 2:
+        raise ValueError("histories need at least 2 frames to give a velocity")
+    state = sim.reset(seed=seed, positions_px=h[..., -1, :], goals_px=goals_px)
+    velocity = (h[..., -1, :] - h[..., -2, :]) / sim.config.dt
+    if time_left is None:
+        left = state.time_left
+    else:
+        left = torch.as_tensor(time_left, dtype=state.time_left.dtype, device=sim.device)
+        left = left.expand_as(state.time_left).clone()
+    sim.state = state.replace(velocity=velocity, time_left=left)
+    sources = set()
+    for policy in (sim.background_policy, *policies):
+        if policy is None:
+            continue
+        if hasattr(policy, "warm_start"):
+            policy.warm_start(sim, h)
+        else:
+            policy.reset(sim, sim.state.alive.clone(), sim.generator)
+        source = getattr(policy, "parameter_source", None)
+        if source is not None:
+            sources.add(id(source))
+    if id(sim.crowd_model) not in sources:
+        if hasattr(sim.crowd_model, "warm_start"):
+            sim.crowd_model.warm_start(h.reshape(-1, *h.shape[2:]), sim.state)
+        else:
+            sim.crowd_model.reset(sim.state)
+    return sim.state
+
+
+class MixedPolicy:
+    """Groups of agents driven by different policies, stepping together.
+
+    ``MixedPolicy([(range(0, 50), NSPPolicy(...)), (range(50, 60), ORCAPolicy())])``. A group is
+    an ``[N]`` or ``[B, N]`` bool mask, a list / range of slot indices or a slice; groups must not
+    overlap. Slots in no group follow ``default`` (zero acceleration, i.e. constant velocity, when
+    None). Every member sees the whole crowd: its agents' neighbours include everyone else's.
+
+    Use it as a simulator / env ``background_policy``, or call ``act`` yourself when every agent
+    is exposed. Members are asked to ``act`` once per step, in group order, even when none of
+    their agents is alive, so recurrent members stay in step; their ``alpha`` terms (if any) are
+    combined on their own groups.
+    """
+
+    def __init__(self, groups: Sequence[tuple[Any, Any]], default: Any = None):
+        if not groups:
+            raise ValueError("MixedPolicy needs at least one (agents, policy) group")
+        self.groups = [(spec, policy) for spec, policy in groups]
+        self.default = default
+        self._masks: list[Tensor] | None = None
+        self._shape: tuple[int, int] | None = None
+
+    def _group_masks(self, sim: CrowdSimulator) -> list[Tensor]:
+        shape = (sim.n_envs, sim.n_agents)
+        if self._masks is None or self._shape != shape:
+            masks = [agent_mask(spec, *shape, device=sim.device) for spec, _ in self.groups]
+            total = torch.stack(masks).sum(0)
+            if bool((total > 1).any()):
+                raise ValueError("MixedPolicy groups overlap: every slot belongs to one group")
+            self._rest = total == 0
+            self._masks, self._shape = masks, shape
+        return self._masks
+
+    @property
+    def policies(self) -> list[Any]:
+        return [p for _, p in self.groups] + ([self.default] if self.default is not None else [])
+
+    def _members(self, sim: CrowdSimulator) -> list[tuple[Tensor, Any]]:
+        masks = self._group_masks(sim)
+        members = [(m, p) for m, (_, p) in zip(masks, self.groups, strict=True)]
+        if self.default is not None:
+            members.append((self._rest, self.default))
+        return members
+
+    def reset(self, sim: CrowdSimulator, agents: Tensor, generator: torch.Generator) -> None:
+        for mask, policy in self._members(sim):
+            policy.reset(sim, agents & mask, generator)
+
+    def act(self, sim: CrowdSimulator, agents: Tensor) -> Tensor:
+        out = torch.zeros_like(sim.state.velocity)
+        for mask, policy in self._members(sim):
+            actions = policy.act(sim, agents & mask)
+            out = torch.where(mask[..., None], actions, out)
+        return out
+
+    def alpha(self, sim: CrowdSimulator) -> Tensor | None:
+        total = None
+        for mask, policy in self._members(sim):
+            fn = getattr(policy, "alpha", None)
+            value = fn(sim) if fn is not None else None
+            if value is not None:
+                value = torch.where(mask[..., None], value, 0.0)
+                total = value if total is None else total + value
+        return total
+
+    def warm_start(self, sim: CrowdSimulator, histories: Tensor) -> None:
+        for mask, policy in self._members(sim):
+            if hasattr(policy, "warm_start"):
+                policy.warm_start(sim, histories)
+            else:
+                policy.reset(sim, sim.state.alive & mask, sim.generator)

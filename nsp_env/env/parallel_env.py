@@ -2,8 +2,10 @@
 
 Pedestrians walk a scene under NSP-SFM forces (goal attraction with relaxation time tau,
 inter-agent repulsion k_nj, environment repulsion k_env from the map). Some or all of them are
-exposed to the RL code as agents ``ped_<i>``; the others ("background") are driven by the crowd
-model inside the environment. Every agent counts as a real neighbour and collider for every other.
+exposed to the RL code as agents ``ped_<i>``; the others ("background") are driven inside the
+environment by a background policy (``background_policy``: NSP, ORCA, replayed recordings, ...;
+docs/policies.md) or, without one, by the crowd model's forces. Every agent counts as a real
+neighbour and collider for every other.
 
 Observation (per agent, flat float32 ``Box``, metres / seconds, world-fixed axes)
     [0:2] own velocity; [2:4] vector to goal; [4] time to deadline; then K = 8 neighbours x
@@ -34,7 +36,7 @@ import dataclasses
 import functools
 import warnings
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
@@ -45,6 +47,9 @@ from nsp_env.env.config import CrowdConfig
 from nsp_env.env.simulator import CrowdSimulator
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
+
+if TYPE_CHECKING:
+    from policies.base import Policy
 
 RESET_OPTIONS = ("positions_px", "goals_px")
 STATE_FEATURES = 7  # x, y, vx, vy, goal x, goal y, alive
@@ -79,11 +84,17 @@ class CrowdEnv(ParallelEnv):
             a YAML path, or a `Scene`.
         n_agents: N pedestrians (overrides ``config.n_agents``).
         learned_agents: which pedestrians RL code controls: None = all, an int k = the first k,
-            or a list of indices; the rest are background agents driven by ``crowd_model``.
+            or a list of indices; the rest are background agents driven inside the environment
+            by ``background_policy`` (else by ``crowd_model``'s forces). They never appear in
+            the agent dicts but are real neighbours and colliders of everyone.
         config: episode configuration; defaults to `CrowdConfig` with ``n_agents``.
         crowd_model: source of tau, k_nj, k_env (the hand-tuned social force when None).
         render_mode: None, "rgb_array" or "human".
         data_root: dataset folder for dataset scenes (else NSP_DATA / ../shared/data).
+        background_policy: a `policies.base.Policy` for the background agents, e.g.
+            ``NSPPolicy.from_checkpoint("sdd")``, ``ORCAPolicy()`` or a ``ReplayPolicy``
+            (see `CrowdSimulator` and docs/policies.md). A force-model policy replaces
+            ``crowd_model``.
     """
 
     metadata = {
@@ -102,6 +113,7 @@ class CrowdEnv(ParallelEnv):
         crowd_model: ParameterSource | None = None,
         render_mode: str | None = None,
         data_root: str | None = None,
+        background_policy: Policy | None = None,
     ):
         config = config or CrowdConfig()
         if n_agents is not None:
@@ -112,7 +124,13 @@ class CrowdEnv(ParallelEnv):
                 f"got {render_mode!r}"
             )
         self.scene = load_scene(scene, root=data_root)
-        self.sim = CrowdSimulator(self.scene, config, n_envs=1, crowd_model=crowd_model)
+        self.sim = CrowdSimulator(
+            self.scene,
+            config,
+            n_envs=1,
+            crowd_model=crowd_model,
+            background_policy=background_policy,
+        )
         self.config = config
         self.render_mode = render_mode
         self._learned = _resolve_learned(learned_agents, config.n_agents)

@@ -9,6 +9,7 @@ metres in observations and rewards.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -25,6 +26,9 @@ from nsp_env.physics.state import CrowdState
 from nsp_env.physics.step import Forces, StepResult, step
 from nsp_env.physics.walls import WallConstraint
 from nsp_env.scenes.scene import Scene
+
+if TYPE_CHECKING:  # policies.base imports this module; the protocol is only needed for types
+    from policies.base import Policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +67,14 @@ class CrowdSimulator:
             k_nj 25, k_env 65) when None.
         force_config: hyperparameters of the forces; the scene's column of spec table 9.6 when None.
         device: torch device of all tensors.
+        background_policy: optional `policies.base.Policy` that drives the background agents
+            (those ``step`` is not given a ``control`` for). A policy with a ``parameter_source``
+            (`policies.base.ForceModelPolicy`: social force, NSP) is the fast path: its source
+            becomes ``crowd_model`` and the forces are computed once per step, inside the
+            physics step (its ``act`` is not called). Any other policy is reset with the
+            episode and asked for ``act(sim, background)`` every step. A policy with an
+            ``alpha(sim)`` method (NSP's CVAE) adds that stochastic position term to its agents.
+            None: the background follows ``crowd_model``'s forces (the default behaviour).
     """
 
     def __init__(
@@ -73,6 +85,7 @@ class CrowdSimulator:
         crowd_model: ParameterSource | None = None,
         force_config: ForceConfig | None = None,
         device: str | torch.device = "cpu",
+        background_policy: Policy | None = None,
     ):
         self.scene = scene
         self.config = config or CrowdConfig()
@@ -92,6 +105,16 @@ class CrowdSimulator:
                 f"force_config.dt = {self.force_config.dt} s differs from config.dt = "
                 f"{self.config.dt} s; set both to the same time step"
             )
+        self.background_policy = background_policy
+        source = getattr(background_policy, "parameter_source", None)
+        self._background_fast = source is not None
+        if source is not None:
+            if crowd_model is not None and crowd_model is not source:
+                raise ValueError(
+                    "background_policy is a force-model policy whose parameter source becomes "
+                    "the crowd model; do not also pass a different crowd_model"
+                )
+            crowd_model = source
         self.crowd_model = crowd_model or SOCIAL_FORCE_PRESETS["sf25"]
         self.radius_px = (
             scene.agent_radius_px
@@ -183,7 +206,10 @@ class CrowdSimulator:
         self.last_forces = None
         self._last_colliding = None
         self.ledger.reset()
-        self.crowd_model.reset(self.state)
+        if not self._background_fast:  # a force-model background policy resets its own source
+            self.crowd_model.reset(self.state)
+        if self.background_policy is not None:
+            self.background_policy.reset(self, alive.clone(), self.generator)
         return self.state
 
     def _given(self, value: Tensor | np.ndarray | None, name: str) -> Tensor | None:
@@ -237,12 +263,16 @@ class CrowdSimulator:
         Args:
             control: optional ``[B, N, 2]`` accelerations, px/s^2, for the ``controlled`` agents
                 (already validated and bounded by the caller).
-            controlled: ``[B, N]`` bool; agents not controlled follow the crowd model's forces.
-            alpha: optional ``[B, N, 2]`` stochastic position term, px (the CVAE's sample).
+            controlled: ``[B, N]`` bool; agents not controlled (the background) follow the
+                background policy, or the crowd model's forces when there is none.
+            alpha: optional ``[B, N, 2]`` stochastic position term, px (the CVAE's sample);
+                added to the background policy's own ``alpha``, if any.
         """
         state = self._require_state()
         cfg, mpp = self.config, self.metres_per_pixel
         before = state
+        if self.background_policy is not None:
+            control, controlled, alpha = self._background(state, control, controlled, alpha)
         result = step(
             state,
             self.field,
@@ -301,6 +331,34 @@ class CrowdSimulator:
         return StepOutcome(
             reward, arrived, terminated, truncated, colliding, contacts, result.forces, result
         )
+
+    def _background(
+        self,
+        state: CrowdState,
+        control: Tensor | None,
+        controlled: Tensor | None,
+        alpha: Tensor | None,
+    ) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
+        """Fold the background policy's actions and alpha into the physics step's arguments."""
+        policy = self.background_policy
+        if control is None:
+            exposed = torch.zeros_like(state.alive)
+        elif controlled is None:
+            exposed = state.alive
+        else:
+            exposed = controlled & state.alive
+        background = state.alive & ~exposed
+        if not self._background_fast:
+            actions = policy.act(self, background)
+            control = actions if control is None else torch.where(exposed[..., None], control, actions)
+            controlled = None  # every live agent now follows `control`
+        alpha_fn = getattr(policy, "alpha", None)
+        if alpha_fn is not None:
+            extra = alpha_fn(self)
+            if extra is not None:
+                extra = torch.where(background[..., None], extra, 0.0)
+                alpha = extra if alpha is None else alpha + extra
+        return control, controlled, alpha
 
     def _respawn_goals(self, state: CrowdState, arrived: Tensor) -> CrowdState:
         """on_goal="respawn": agents that arrived get a fresh goal and deadline."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import functools
 import os
 
+import torch
+
 from nsp_env.datasets import sdd_nsp_splits
 from nsp_env.datasets.windows import WindowBatch
 from nsp_env.physics.environment import ObstacleField
@@ -22,6 +24,12 @@ def sdd_fields(
     """Obstacle tables keyed by ``batch.scene_index`` (cached per video)."""
     key = None if root is None else str(root)
     return {i: _sdd_field(name, key) for i, name in enumerate(batch.scene_names)}
+
+
+def first_windows(batch: WindowBatch, n_agents: int) -> WindowBatch:
+    """The whole windows of the first ``n_agents`` agents (neighbours stay consistent)."""
+    wanted = torch.unique(batch.window_id[:n_agents])
+    return batch.select(torch.isin(batch.window_id, wanted))
 
 
 def load_sdd(root: str | os.PathLike | None = None) -> dict[str, tuple[WindowBatch, dict]]:

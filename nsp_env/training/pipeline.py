@@ -15,7 +15,7 @@ import torch
 from nsp_env.models.checkpoint import load_nsp
 from nsp_env.models.config import NSPConfig
 from nsp_env.models.networks import NSPModel
-from nsp_env.training.data import load_sdd
+from nsp_env.training.data import first_windows, load_sdd
 from nsp_env.training.trainer import StageConfig, train_stage
 
 #: Defaults per stage: (epochs, lr, agents per update, wall-time budget in minutes).
@@ -37,10 +37,14 @@ def run_training(
     max_minutes: float | None = None,
     seed: int = 0,
     resume: bool = True,
+    limit_agents: int | None = None,
 ) -> None:
     """Train the requested stage(s) of NSP-SFM on the NSP SDD windows into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     data = load_sdd(root)
+    if limit_agents is not None:
+        # Smoke runs: the first windows holding about limit_agents agents of each split.
+        data = {name: (first_windows(batch, limit_agents), f) for name, (batch, f) in data.items()}
     (train, train_fields), (val, val_fields) = data["train"], data["val"]
     fields = {"train": train_fields, "val": val_fields}
     stages = ["goal", "collision", "cvae"] if stage == "all" else [stage]

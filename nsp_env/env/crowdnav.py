@@ -1,0 +1,415 @@
+"""`CrowdNavEnv`: one learned pedestrian or robot crossing an NSP crowd, as a ``gymnasium.Env``.
+
+A thin single-agent edge over the same batched `CrowdSimulator` as the PettingZoo `CrowdEnv`:
+the simulator holds ``n_background + 1`` agents; slot 0 is the controlled agent (its
+acceleration is the action), slots 1.. are the background crowd, driven inside the simulator by
+the background policy (NSP by default once its checkpoint is shipped, else the hand-tuned social
+force ``sf25``). Everyone is a neighbour and collider of everyone.
+
+    import gymnasium, nsp_env
+    env = gymnasium.make("nsp_env/CrowdNav-v0", scene="plaza", n_background=24)
+
+Observation
+    exactly the multi-agent env's per-agent vector for slot 0 (flat float32, metres / seconds,
+    world axes): own velocity, vector to goal, time to deadline, the 8 nearest neighbours'
+    (dx, dy, dvx, dvy, present), 16 ray distances (layout: `nsp_env.env.observation`).
+Action
+    ``Box(-a_max, a_max, (2,))``: the agent's acceleration in m/s^2, world axes (x right, y down
+    the map), a_max = ``max_acceleration_mps2`` (default ``CrowdConfig.max_acceleration_mps2``).
+    NaN / infinite / mis-shaped actions raise `ActionError`; finite out-of-bound ones are
+    clipped and reported in ``info["action_clipped"]`` (or raise with
+    ``CrowdConfig.action_out_of_bounds="error"``). Speed limit ``max_speed_mps``: the applied
+    acceleration is reduced so that the velocity after the step, v + dt a, is at most v_max
+    (the position integrates that limited velocity); should wall sliding or contact resolution
+    still leave |v| > v_max, the velocity is clipped after the step. ``info["speed_limited"]``.
+Reward
+    the multi-agent env's, for slot 0: progress towards the goal (per metre) + collision penalty
+    (per step in contact) + goal bonus (`RewardConfig`).
+Episode end
+    ``terminated`` on reaching the goal (within ``goal_radius_m``), or on a collision when
+    ``terminate_on_collision=True``; ``truncated`` after ``max_steps`` steps of 0.4 s.
+Info (every step)
+    ``collision`` (bool, in contact after this step), ``collision_count`` (steps in contact so
+    far), ``min_distance`` (m, centre to centre, to the nearest other agent after this step;
+    inf if none) and ``episode_min_distance``, ``forces`` (F_goal, F_col, F_env that the crowd
+    model computes for the controlled agent this step, m/s^2 - diagnostics: the applied
+    acceleration is the action, ``info["acceleration"]``), ``arrived``, ``action_clipped``,
+    ``speed_limited``, ``elapsed`` (s); on the last step ``is_success``; on arrival
+    ``time_to_goal`` (s).
+Randomness
+    only the simulator's own ``torch.Generator``: ``reset(seed=s)`` seeds it, ``reset()``
+    continues its stream. Gymnasium's ``np_random`` is seeded as the API asks but never used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+
+from nsp_env.env.config import CrowdConfig
+from nsp_env.env.observation import build_observations
+from nsp_env.env.parallel_env import ActionError
+from nsp_env.env.simulator import CrowdSimulator, StepOutcome
+from nsp_env.physics.parameters import ParameterSource
+from nsp_env.scenes import Scene, load_scene
+
+RESET_OPTIONS = ("positions_px", "goals_px")
+CONTROLLED = 0  #: the controlled agent's slot
+
+
+def default_background_policy() -> str:
+    """``"nsp"`` when the SDD NSP checkpoint is shipped, else ``"sf25"`` (as ``nsp-env demo``)."""
+    from nsp_env.models.registry import shipped_checkpoints
+
+    return "nsp" if "sdd" in shipped_checkpoints() else "sf25"
+
+
+def _simulator_accepts(name: str) -> bool:
+    return name in inspect.signature(CrowdSimulator.__init__).parameters
+
+
+def _crowd_arguments(background_policy: Any, scene: Scene, config: CrowdConfig) -> dict:
+    """Keyword arguments of `CrowdSimulator` that make the background follow ``policy``."""
+    from nsp_env.crowd_models import make_crowd_model
+
+    if isinstance(background_policy, str):
+        source, force_config = make_crowd_model(background_policy, scene, config)
+        return {"crowd_model": source, "force_config": force_config}
+    # A force-model policy (policies.ForceModelPolicy / SocialForcePolicy) is its parameter
+    # source; the simulator computes its forces once per step.
+    source = getattr(background_policy, "parameter_source", None)
+    if isinstance(source, ParameterSource):
+        return {"crowd_model": source}
+    if isinstance(background_policy, ParameterSource):
+        return {"crowd_model": background_policy}
+    if hasattr(background_policy, "act") and hasattr(background_policy, "reset"):
+        if _simulator_accepts("background_policy"):
+            return {"background_policy": background_policy}
+        raise TypeError(
+            "this CrowdSimulator cannot run a general Policy object as the background crowd yet; "
+            "pass a crowd model name ('nsp', 'sf25', 'sf50', 'nsp:<checkpoint>'), a "
+            "ParameterSource, or a ForceModelPolicy"
+        )
+    raise TypeError(
+        "background_policy must be a crowd model name ('nsp', 'sf25', 'sf50', "
+        f"'nsp:<checkpoint>'), a ParameterSource or a Policy, got {type(background_policy)!r}"
+    )
+
+
+class CrowdNavEnv(gymnasium.Env):
+    """One controlled pedestrian or robot crossing a crowd (module docstring: the semantics).
+
+    Args:
+        scene: a scene name ("plaza", "corridor", "crossing", "sdd/coupa_0", ...), a YAML path,
+            or a `Scene`.
+        n_background: background pedestrians (overrides ``config.n_agents``: N = n_background + 1).
+        background_policy: what drives the background crowd: a crowd model name ("nsp",
+            "sf25", "sf50", "nsp:<checkpoint>"), a `ParameterSource`, or a `policies` Policy
+            (force-model policies always; others when the simulator supports them). None: "nsp"
+            when its checkpoint is shipped, else "sf25".
+        config: episode configuration; default ``CrowdConfig(on_goal="respawn")`` so that the
+            background keeps its density for the whole episode (background agents that arrive
+            walk on to a new goal; the controlled agent's episode ends on arrival either way).
+        max_steps: step limit (overrides ``config.max_steps``).
+        terminate_on_collision: end the episode (``terminated``) at the first contact.
+        radius_m: the controlled agent's disc radius, m; None = the crowd's. Other values need
+            per-agent radii in `CrowdSimulator` (not yet supported: raises NotImplementedError).
+        max_speed_mps: the controlled agent's speed limit, m/s; None = the crowd's desired-speed
+            cap ``config.max_desired_speed_mps`` (2.5 m/s; no limit if that is None too);
+            ``math.inf`` = no limit.
+        max_acceleration_mps2: the action bound, m/s^2 (overrides
+            ``config.max_acceleration_mps2``).
+        render_mode: None, "rgb_array" or "human".
+        data_root: dataset folder for dataset scenes (else NSP_DATA / ../shared/data).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        scene: str | Scene = "plaza",
+        n_background: int | None = 24,
+        background_policy: Any = None,
+        config: CrowdConfig | None = None,
+        max_steps: int | None = None,
+        terminate_on_collision: bool = False,
+        radius_m: float | None = None,
+        max_speed_mps: float | None = None,
+        max_acceleration_mps2: float | None = None,
+        render_mode: str | None = None,
+        data_root: str | None = None,
+    ):
+        config = config or CrowdConfig(on_goal="respawn")
+        changes: dict[str, Any] = {}
+        if n_background is not None:
+            if int(n_background) < 0:
+                raise ValueError(f"n_background must be >= 0, got {n_background}")
+            changes["n_agents"] = int(n_background) + 1
+        if max_steps is not None:
+            changes["max_steps"] = int(max_steps)
+        if max_acceleration_mps2 is not None:
+            changes["max_acceleration_mps2"] = float(max_acceleration_mps2)
+        config = dataclasses.replace(config, **changes)
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                f"got {render_mode!r}"
+            )
+        self.scene = load_scene(scene, root=data_root)
+        mpp = self.scene.metres_per_pixel
+        crowd_radius_m = (
+            self.scene.agent_radius_px * mpp
+            if config.agent_radius_m is None
+            else config.agent_radius_m
+        )
+        if radius_m is not None and not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
+            raise NotImplementedError(
+                f"radius_m={radius_m} differs from the crowd's radius {crowd_radius_m:.3f} m: a "
+                "controlled agent with its own radius needs per-agent radii in CrowdSimulator "
+                "(not supported yet); set CrowdConfig.agent_radius_m to change everyone's radius"
+            )
+        if max_speed_mps is None:
+            max_speed_mps = config.max_desired_speed_mps
+        if max_speed_mps is not None and not max_speed_mps > 0:
+            raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
+        self.config = config
+        self.terminate_on_collision = bool(terminate_on_collision)
+        self.radius_m = crowd_radius_m
+        self.max_speed_mps = (
+            None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
+        )
+        if background_policy is None:
+            background_policy = default_background_policy()
+        self.background_policy = background_policy
+        self.sim = CrowdSimulator(
+            self.scene, config, n_envs=1, **_crowd_arguments(background_policy, self.scene, config)
+        )
+        self.render_mode = render_mode
+        n = config.n_agents
+        self._controlled = torch.zeros(1, n, dtype=torch.bool)
+        self._controlled[0, CONTROLLED] = True
+        a = config.max_acceleration_mps2
+        self.action_space = gymnasium.spaces.Box(-a, a, (2,), np.float32)
+        self.observation_space = gymnasium.spaces.Box(
+            -np.inf, np.inf, (self.sim.observation_size,), np.float32
+        )
+        self.metadata = {
+            **self.metadata,
+            "dt": config.dt,
+            "render_fps": round(1.0 / config.dt * 4),
+            "metres_per_pixel": mpp,
+            "scene": self.scene.name,
+        }
+        self._viewer = None
+        self._done = True
+        self._collision_count = 0
+        self._episode_min_distance = math.inf
+        self._last_outcome: StepOutcome | None = None
+
+    # -- helpers ---------------------------------------------------------------------------
+    @property
+    def n_background(self) -> int:
+        """Background pedestrians."""
+        return self.config.n_agents - 1
+
+    def _min_distance(self) -> float:
+        """Centre-to-centre distance from the controlled agent to the nearest other agent, m.
+
+        (A controlled agent that arrived and left, on_goal="leave", keeps its last position.)
+        """
+        s = self.sim.state
+        others = s.alive[0].clone()
+        others[CONTROLLED] = False
+        if not bool(others.any()):
+            return math.inf
+        d = torch.linalg.vector_norm(s.position[0, others] - s.position[0, CONTROLLED], dim=-1)
+        return float(d.min()) * self.scene.metres_per_pixel
+
+    def _observation(self, before=None) -> np.ndarray:
+        """Slot 0's row of the simulator's observations.
+
+        On arrival (``before`` given) the simulator has either removed the agent (on_goal
+        "leave") or given it a new goal ("respawn"); the terminal observation is then built from
+        the state with the agent present and its finished goal, so it shows where it arrived.
+        """
+        if before is None:
+            return self.sim.observe()[0, CONTROLLED].numpy()
+        s = self.sim.state
+        alive, goal, time_left = s.alive.clone(), s.goal.clone(), s.time_left.clone()
+        alive[0, CONTROLLED] = True
+        goal[0, CONTROLLED] = before.goal[0, CONTROLLED]
+        time_left[0, CONTROLLED] = before.time_left[0, CONTROLLED] - self.config.dt
+        state = s.replace(alive=alive, goal=goal, time_left=time_left)
+        obs = build_observations(
+            state, self.sim.rays, self.scene.metres_per_pixel, self.config.observation
+        )
+        return obs[0, CONTROLLED].numpy()
+
+    def _validate(self, action: Any) -> tuple[np.ndarray, bool]:
+        try:
+            value = np.asarray(action, dtype=np.float64)
+        except (ValueError, TypeError):
+            raise ActionError(
+                f"action is not numeric ({action!r}); expected a length-2 numeric array "
+                "(acceleration, m/s^2)"
+            ) from None
+        if value.shape != (2,):
+            raise ActionError(
+                f"action has shape {value.shape}; expected shape (2,) (an acceleration in m/s^2)"
+            )
+        if not np.isfinite(value).all():
+            raise ActionError(f"NaN or infinite action {value.tolist()}")
+        a_max = self.config.max_acceleration_mps2
+        clipped = bool((np.abs(value) > a_max).any())
+        if clipped and self.config.action_out_of_bounds == "error":
+            raise ActionError(
+                f"action {value.tolist()} outside [-{a_max}, {a_max}] m/s^2 "
+                "(CrowdConfig.action_out_of_bounds='error')"
+            )
+        return np.clip(value, -a_max, a_max), clipped
+
+    def _speed_limit(self, accel_px: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Reduce the acceleration so that |v + dt a| <= v_max (px/s^2 in and out)."""
+        if self.max_speed_mps is None:
+            return accel_px, False
+        dt = self.config.dt
+        v = self.sim.state.velocity[0, CONTROLLED].double().numpy()
+        v_max = self.max_speed_mps / self.scene.metres_per_pixel
+        v_new = v + dt * accel_px
+        speed = float(np.linalg.norm(v_new))
+        if speed <= v_max:
+            return accel_px, False
+        return (v_new * (v_max / speed) - v) / dt, True
+
+    def _clip_velocity(self) -> bool:
+        """After the step: clip the controlled agent's speed to v_max if it still exceeds it."""
+        if self.max_speed_mps is None:
+            return False
+        s = self.sim.state
+        v_max = self.max_speed_mps / self.scene.metres_per_pixel
+        v = s.velocity[0, CONTROLLED]
+        speed = float(torch.linalg.vector_norm(v))
+        if speed <= v_max * (1 + 1e-6):
+            return False
+        velocity = s.velocity.clone()
+        velocity[0, CONTROLLED] = v * (v_max / speed)
+        self.sim.state = s.replace(velocity=velocity)
+        return True
+
+    # -- gymnasium API ---------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """Start an episode; ``options`` may give ``positions_px`` / ``goals_px`` ([N, 2], px,
+        slot 0 = the controlled agent)."""
+        super().reset(seed=seed)  # seeds np_random as the API requires; the crowd never uses it
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(
+                f"unknown reset options {unknown}; known: {', '.join(RESET_OPTIONS)}"
+            )
+        self.sim.reset(seed=seed, **options)
+        self._clip_velocity()
+        self._done = False
+        self._collision_count = 0
+        self._last_outcome = None
+        d = self._min_distance()
+        self._episode_min_distance = d
+        goal = self.sim.state.goal[0, CONTROLLED] - self.sim.state.position[0, CONTROLLED]
+        info = {
+            "min_distance": d,
+            "goal_distance": float(torch.linalg.vector_norm(goal)) * self.scene.metres_per_pixel,
+        }
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """One 0.4 s step of the whole crowd; slot 0 accelerates by ``action`` (m/s^2)."""
+        if self._done:
+            raise RuntimeError("the episode is over (or was never started); call reset()")
+        value, clipped = self._validate(action)
+        mpp = self.scene.metres_per_pixel
+        accel_px, limited = self._speed_limit(value / mpp)
+        n = self.config.n_agents
+        control = torch.zeros(1, n, 2)
+        control[0, CONTROLLED] = torch.from_numpy(accel_px).to(torch.float32)
+        before = self.sim.state
+        outcome = self.sim.step(control=control, controlled=self._controlled)
+        limited = self._clip_velocity() or limited
+        self._last_outcome = outcome
+
+        arrived = bool(outcome.arrived[0, CONTROLLED])
+        collision = bool(outcome.colliding[0, CONTROLLED])
+        self._collision_count += int(collision)
+        terminated = arrived or (collision and self.terminate_on_collision)
+        truncated = bool(outcome.truncated[0]) and not terminated
+        self._done = terminated or truncated
+        d = self._min_distance()
+        self._episode_min_distance = min(self._episode_min_distance, d)
+        f = outcome.forces
+        elapsed = self.sim.step_count * self.config.dt
+        info: dict[str, Any] = {
+            "collision": collision,
+            "collision_count": self._collision_count,
+            "min_distance": d,
+            "episode_min_distance": self._episode_min_distance,
+            "forces": {
+                "goal": (f.goal[0, CONTROLLED] * mpp).numpy(),
+                "pedestrian": (f.pedestrian[0, CONTROLLED] * mpp).numpy(),
+                "environment": (f.environment[0, CONTROLLED] * mpp).numpy(),
+            },
+            "acceleration": (outcome.physics.acceleration[0, CONTROLLED] * mpp).numpy(),
+            "arrived": arrived,
+            "action_clipped": clipped,
+            "speed_limited": limited,
+            "elapsed": elapsed,
+        }
+        if arrived:
+            info["time_to_goal"] = elapsed
+        if self._done:
+            info["is_success"] = arrived
+        obs = self._observation(before if arrived else None)
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(outcome.reward[0, CONTROLLED]), terminated, truncated, info
+
+    # -- rendering -------------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        """An RGB frame ("rgb_array"), or show it in a window ("human"); the controlled agent
+        is marked as learned."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode=...")
+            return None
+        if self.sim.state is None:
+            raise RuntimeError("call reset() before render()")
+        from nsp_env.render import render_frame
+
+        t = self.sim.step_count * self.config.dt
+        frame = render_frame(
+            self.scene,
+            **self.sim.render_arrays(learned=self._controlled[0]),
+            text=f"{self.scene.name}  t = {t:5.1f} s  collisions: {self._collision_count}",
+        )
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            from nsp_env.render import HumanViewer
+
+            self._viewer = HumanViewer(title=f"nsp-env CrowdNav: {self.scene.name}")
+        self._viewer.show(frame)
+        return None
+
+    def close(self) -> None:
+        """Release the viewer window, if any."""
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None

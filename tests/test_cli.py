@@ -1,0 +1,92 @@
+"""Smoke runs of every ``nsp-env`` subcommand on a tiny budget, and its error handling."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from nsp_env.cli import main
+
+SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export"]
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "nsp_env.cli", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+@pytest.mark.parametrize("command", [None, *SUBCOMMANDS])
+def test_help(command: str | None, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"] if command else ["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage: nsp-env" in out
+    if command is None:
+        for name in SUBCOMMANDS:
+            assert name in out
+
+
+def test_bad_option_values_give_usage_not_traceback() -> None:
+    result = run_cli("demo", "--agents", "-3")
+    assert result.returncode == 2
+    assert "usage:" in result.stderr and "expected a positive integer" in result.stderr
+    assert "Traceback" not in result.stderr
+    result = run_cli("demo", "--scene", "no-such-scene", "--steps", "1", "--no-video")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "no-such-scene" in result.stderr
+    result = run_cli("demo", "--model", "bogus", "--steps", "1", "--no-video")
+    assert result.returncode == 2 and "unknown crowd model" in result.stderr
+
+
+def test_demo_writes_video_and_summary(tmp_path: Path) -> None:
+    result = run_cli("demo", "--agents", "12", "--steps", "15", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "collision rate" in result.stdout and "goal success" in result.stdout
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["agents"] == 12 and 0.0 <= summary["collision_rate_episode"] <= 1.0
+    assert (tmp_path / "demo.mp4").stat().st_size > 1000
+
+
+def test_scenes_lists_and_renders(tmp_path: Path) -> None:
+    result = run_cli("scenes", "--render", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "plaza" in result.stdout and "corridor" in result.stdout
+    assert (tmp_path / "plaza.png").exists()
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_train_evaluate_export_smoke(tmp_path: Path, data_root: Path) -> None:
+    """A tiny end-to-end run: one epoch per stage on ~60 pedestrians, then evaluation/export."""
+    run = tmp_path / "run"
+    common = ["--out", str(run), "--data", str(data_root), "--epochs", "1", "--limit-agents", "60"]
+    for stage in ("goal", "collision", "cvae"):
+        result = run_cli("train", "--stage", stage, *common)
+        assert result.returncode == 0, result.stderr[-2000:]
+    assert (run / "collision" / "best.safetensors").exists()
+    assert (run / "goal" / "log.csv").read_text().count("\n") == 2  # header + one epoch
+    # Resuming a finished stage does no further epochs.
+    result = run_cli("train", "--stage", "goal", *common)
+    assert result.returncode == 0 and "resuming goal stage at epoch 1" in result.stdout
+    result = run_cli(
+        "evaluate", "--checkpoint", str(run / "cvae" / "best.safetensors"),
+        "--goal-checkpoint", str(run / "goal" / "best.safetensors"),
+        "--data", str(data_root), "--subset", "40", "--json",
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    rows = {r["method"]: r for r in json.loads(result.stdout)["rows"]}
+    assert "NSP-SFM deterministic" in rows and "NSP-SFM ultra-sampling (oracle)" in rows
+    assert all(torch.isfinite(torch.tensor([r["ade"], r["fde"]])).all() for r in rows.values())
+
+
+def test_evaluate_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    result = run_cli("evaluate", "--checkpoint", str(tmp_path / "nope.safetensors"))
+    assert result.returncode == 2 and "does not exist" in result.stderr
+    assert "Traceback" not in result.stderr

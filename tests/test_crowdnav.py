@@ -1,0 +1,238 @@
+"""The single-agent Gymnasium edge: checker, vector envs, seeding, actions, episode ends."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+import nsp_env
+from nsp_env import CrowdNavEnv
+from nsp_env.env import ActionError, CrowdConfig, CrowdEnv
+from nsp_env.env.registration import CROWDNAV_ID
+
+SMALL = {"scene": "corridor", "n_background": 8, "max_steps": 30}
+
+
+def make(**kwargs):
+    return gymnasium.make(CROWDNAV_ID, **{**SMALL, **kwargs})
+
+
+def steer(obs: np.ndarray, speed: float = 1.3, tau: float = 0.5) -> np.ndarray:
+    """Relax towards ``speed`` m/s along the goal vector within ``tau`` s."""
+    desired = speed * obs[2:4] / max(np.linalg.norm(obs[2:4]), 1e-9)
+    return np.clip((desired - obs[:2]) / tau, -5, 5).astype(np.float32)
+
+
+def brake(obs: np.ndarray, dt: float = 0.4) -> np.ndarray:
+    """Stop within one step and stand still."""
+    return np.clip(-obs[:2] / dt, -5, 5).astype(np.float32)
+
+
+def rollout(env, seed: int, steps: int, action_seed: int = 0):
+    rng = np.random.default_rng(action_seed)
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for _ in range(steps):
+        obs, reward, term, trunc, info = env.step(rng.uniform(-5, 5, 2).astype(np.float32))
+        out.append(np.append(obs, [reward, info["min_distance"]]))
+        if term or trunc:
+            break
+    return out
+
+
+def test_registered_on_import_and_passes_env_checker() -> None:
+    assert CROWDNAV_ID in gymnasium.registry and nsp_env.CrowdNavEnv is CrowdNavEnv
+    env = make()
+    assert isinstance(env.unwrapped, CrowdNavEnv)
+    with warnings.catch_warnings():
+        # Expected advice: unbounded observation Box and an m/s^2 (not [-1, 1]) action Box,
+        # both as in the multi-agent env; a headless "human" render.
+        warnings.simplefilter("ignore")
+        check_env(env.unwrapped)
+    env.close()
+
+
+def test_same_layout_and_actions_as_multi_agent_env() -> None:
+    env = CrowdNavEnv(**SMALL)
+    ma = CrowdEnv(scene="corridor", n_agents=9, learned_agents=1, config=env.config)
+    assert env.observation_space == ma.observation_space("ped_0")
+    assert env.action_space == ma.action_space("ped_0")
+    obs, _ = env.reset(seed=4)
+    ma_obs, _ = ma.reset(seed=4)
+    np.testing.assert_array_equal(obs, ma_obs["ped_0"])
+    action = np.array([1.0, -0.5], np.float32)
+    obs, reward, *_ = env.step(action)
+    ma_obs, ma_rewards, *_ = ma.step({"ped_0": action})
+    np.testing.assert_allclose(obs, ma_obs["ped_0"], atol=1e-6)
+    assert reward == pytest.approx(ma_rewards["ped_0"], abs=1e-6)
+
+
+def test_seeding_reproduces_episodes_exactly() -> None:
+    env = CrowdNavEnv(**SMALL)
+    a, b = rollout(env, seed=3, steps=25), rollout(env, seed=3, steps=25)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    # A fresh env with the same seed, and gymnasium.make's wrapped one, agree too.
+    for other in (CrowdNavEnv(**SMALL), make()):
+        for x, y in zip(a, rollout(other, seed=3, steps=25), strict=True):
+            np.testing.assert_array_equal(x, y)
+    c = rollout(env, seed=4, steps=25)
+    assert not np.array_equal(a[0], c[0])
+    # np_random (seeded by the API) is not what drives the crowd.
+    env.reset(seed=3)
+    env.np_random = np.random.default_rng(12345)
+    obs_after, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(obs_after, a[0])
+
+
+def test_sync_and_async_vector_envs() -> None:
+    fns = [lambda: make(n_background=4, max_steps=6)] * 2
+    sync = gymnasium.vector.SyncVectorEnv(fns)
+    asyn = gymnasium.vector.AsyncVectorEnv(fns)
+    try:
+        results = []
+        for vec in (sync, asyn):
+            obs, _ = vec.reset(seed=7)
+            assert obs.shape == (2, *vec.single_observation_space.shape)
+            vec.action_space.seed(0)
+            trace = [obs]
+            ends = 0
+            for _ in range(8):  # past the 6-step limit: autoreset
+                obs, reward, term, trunc, info = vec.step(vec.action_space.sample())
+                trace.append(obs)
+                ends += int(np.sum(term | trunc))
+                assert info["min_distance"].shape == (2,)  # autoreset steps carry reset infos
+            assert ends >= 2
+            results.append(np.stack(trace))
+        np.testing.assert_array_equal(results[0], results[1])
+        # Environment i got seed 7 + i, so the two copies differ.
+        assert not np.array_equal(results[0][0, 0], results[0][0, 1])
+    finally:
+        sync.close()
+        asyn.close()
+
+
+def test_straight_walk_through_empty_scene_reaches_goal() -> None:
+    env = make(scene="plaza", n_background=0, max_steps=200)
+    obs, info = env.reset(seed=0)
+    assert math.isinf(info["min_distance"])
+    total = 0.0
+    for _ in range(200):
+        obs, reward, term, trunc, info = env.step(steer(obs))
+        total += reward
+        if term or trunc:
+            break
+    assert term and not trunc and info["arrived"] and info["is_success"]
+    assert info["collision_count"] == 0
+    assert info["time_to_goal"] == pytest.approx(info["elapsed"])
+    assert 10 < info["time_to_goal"] < 200 * 0.4
+    assert total > env.unwrapped.config.reward.goal
+    # The terminal observation shows the arrival, not a new goal.
+    assert np.linalg.norm(obs[2:4]) <= env.unwrapped.config.goal_radius_m + 1e-6
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.unwrapped.step(np.zeros(2, np.float32))
+
+
+def test_standing_still_in_a_crowd_is_touched() -> None:
+    kwargs = {"scene": "corridor", "n_background": 30, "max_steps": 60}
+    env = CrowdNavEnv(**kwargs)
+    obs, _ = env.reset(seed=1)
+    r2 = 2 * env.radius_m
+    touched = None
+    for k in range(60):
+        obs, reward, term, trunc, info = env.step(brake(obs))
+        if info["collision"]:
+            touched = k
+            assert info["min_distance"] < r2
+            assert reward <= env.config.reward.collision + 0.5  # penalty dominates
+            break
+        assert info["min_distance"] >= r2 - 1e-6
+    assert touched is not None and info["collision_count"] == 1
+    assert not term  # collisions do not end the episode by default
+    assert set(info["forces"]) == {"goal", "pedestrian", "environment"}
+    assert np.linalg.norm(info["forces"]["pedestrian"]) > 0  # the crowd pushes on it
+
+    ends = CrowdNavEnv(**kwargs, terminate_on_collision=True)
+    obs, _ = ends.reset(seed=1)
+    for k in range(60):
+        obs, _, term, trunc, info = ends.step(brake(obs))
+        if term or trunc:
+            break
+    assert term and k == touched and info["collision"] and not info["is_success"]
+
+
+def test_action_validation() -> None:
+    env = CrowdNavEnv(**SMALL)
+    env.reset(seed=0)
+    for bad in ([np.nan, 0.0], [0.0, np.inf]):
+        with pytest.raises(ActionError, match="NaN or infinite"):
+            env.step(np.array(bad))
+    with pytest.raises(ActionError, match="shape"):
+        env.step(np.zeros(3))
+    with pytest.raises(ActionError, match="not numeric"):
+        env.step("fast")
+    *_, info = env.step(np.array([50.0, 0.0]))
+    assert info["action_clipped"]
+    assert np.abs(info["acceleration"]).max() <= 5.0 + 1e-4
+    strict = CrowdNavEnv(**SMALL, config=CrowdConfig(action_out_of_bounds="error"))
+    strict.reset(seed=0)
+    with pytest.raises(ActionError, match="outside"):
+        strict.step(np.array([0.0, -6.0]))
+
+
+def test_robot_speed_and_acceleration_limits() -> None:
+    env = CrowdNavEnv(**SMALL, max_speed_mps=0.8, max_acceleration_mps2=1.0)
+    assert env.action_space.high.tolist() == [1.0, 1.0]
+    obs, _ = env.reset(seed=0)
+    assert np.linalg.norm(obs[:2]) <= 0.8 + 1e-5
+    position = env.sim.state.position[0, 0].clone()
+    limited = False
+    for _ in range(10):
+        obs, *_, info = env.step(np.array([1.0, 1.0], np.float32))
+        limited |= info["speed_limited"]
+        assert np.linalg.norm(obs[:2]) <= 0.8 + 1e-5
+        moved = torch.linalg.vector_norm(env.sim.state.position[0, 0] - position)
+        assert float(moved) * env.scene.metres_per_pixel <= 0.8 * 0.4 + 1e-4
+        position = env.sim.state.position[0, 0].clone()
+    assert limited
+    with pytest.raises(NotImplementedError, match="per-agent radii"):
+        CrowdNavEnv(**SMALL, radius_m=0.5)
+    assert CrowdNavEnv(**SMALL, radius_m=0.3).radius_m == pytest.approx(0.3)
+
+
+def test_background_policy_options() -> None:
+    from policies import SocialForcePolicy
+
+    from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS
+
+    assert CrowdNavEnv(**SMALL, background_policy="sf50").sim.crowd_model.k_pair == 50.0
+    src = SOCIAL_FORCE_PRESETS["sf25"]
+    assert CrowdNavEnv(**SMALL, background_policy=src).sim.crowd_model is src
+    policy = SocialForcePolicy(k_pair=40.0)
+    env = CrowdNavEnv(**SMALL, background_policy=policy)
+    assert env.sim.crowd_model is policy.parameter_source
+    with pytest.raises(ValueError, match="unknown crowd model"):
+        CrowdNavEnv(**SMALL, background_policy="nope")
+    with pytest.raises(TypeError, match="background_policy"):
+        CrowdNavEnv(**SMALL, background_policy=3.0)
+
+
+def test_render_and_reset_options() -> None:
+    env = make(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(seed=0, options={"start": [0, 0]})
+    positions = np.stack([np.linspace(100, 1400, 9), np.full(9, 150.0)], -1)
+    obs, _ = env.reset(seed=0, options={"positions_px": positions})
+    assert np.allclose(env.unwrapped.sim.state.position[0].numpy(), positions)
+    env.close()
