@@ -301,6 +301,66 @@ def _run_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_density(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "density",
+        help="the paper's density generalisation: collision rate vs number of agents",
+        description="Simulate 30 s crowds of N agents starting near the scene border, and report "
+        "the collision rate over the last 12 frames of the intervals 0-8 s, 4-12 s and 8-16 s "
+        "(paper supplement A.1), mean +- std over seeds, beside the paper's NSP numbers. "
+        "Choices the paper leaves open are documented in nsp_env/experiments/density.py.",
+    )
+    p.add_argument(
+        "--scene",
+        action="append",
+        default=None,
+        help="scene (repeatable); default: sdd/coupa_0 and eth_ucy/zara2",
+    )
+    p.add_argument(
+        "--agents",
+        type=_positive_int,
+        nargs="+",
+        default=None,
+        help="agent counts (default: 50 74 100 150 200 on coupa_0, 32 on zara2)",
+    )
+    p.add_argument("--model", nargs="+", default=None, help="crowd models (default: nsp or sf25)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds per cell")
+    p.add_argument("--out", type=Path, default=Path("runs/density"), help="output folder")
+    p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
+    p.set_defaults(func=_run_density)
+
+
+def _run_density(args: argparse.Namespace) -> int:
+    from nsp_env.experiments.density import format_density_table, run_density, summarise
+    from nsp_env.experiments.plots import plot_density
+    from nsp_env.models.registry import shipped_checkpoints
+
+    if args.scene:
+        scenes = {s: args.agents or [50, 100, 200] for s in args.scene}
+    else:
+        scenes = {
+            "sdd/coupa_0": args.agents or [50, 74, 100, 150, 200],
+            "eth_ucy/zara2": args.agents or [32],
+        }
+    models = args.model or (["nsp"] if "sdd" in shipped_checkpoints() else ["sf25"])
+    results = run_density(
+        scenes,
+        models,
+        list(range(args.seeds)),
+        data_root=None if args.data is None else str(args.data),
+    )
+    rows = summarise(results)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "cells.json").write_text(json.dumps(results, indent=2))
+    (args.out / "summary.json").write_text(json.dumps(rows, indent=2))
+    table = format_density_table(rows)
+    (args.out / "table.md").write_text(table + "\n")
+    plot_density(rows, args.out / "collision_rate_vs_agents.png")
+    print(table)
+    print(f"results: {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``nsp-env`` with all its subcommands."""
     parser = argparse.ArgumentParser(
@@ -317,6 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_evaluate(sub)
     _add_export(sub)
+    _add_density(sub)
     return parser
 
 

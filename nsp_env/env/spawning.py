@@ -5,6 +5,7 @@ All draws come from the ``torch.Generator`` the caller passes (the env's own), n
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -25,6 +26,21 @@ def _cells(mask: np.ndarray) -> Tensor:
     return torch.from_numpy(np.stack([cols, rows], axis=-1).astype(np.float32))
 
 
+@functools.lru_cache(maxsize=16)
+def _sight_blockers(scene: Scene, clearance_px: int) -> np.ndarray:
+    """Obstacles that block a start-goal line: large ones only, dilated by the clearance."""
+    blocked = scene.obstacle_mask.astype(np.uint8)
+    k = clearance_px
+    if k > 0:
+        # Obstacles narrower than a few bodies (trees, pillars) are walked around by sliding
+        # along them; only larger ones (buildings) must not stand between start and goal.
+        small = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (8 * k + 1, 8 * k + 1))
+        blocked = cv2.morphologyEx(blocked, cv2.MORPH_OPEN, small)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+        blocked = cv2.dilate(blocked, kernel)
+    return blocked
+
+
 class SpawnSampler:
     """Uniform samples over the walkable cells of a scene's spawn and goal regions (px).
 
@@ -38,15 +54,7 @@ class SpawnSampler:
         self.spawn_cells = _cells(scene.spawn_mask).to(device)
         self.goal_cells = _cells(scene.goal_mask).to(device)
         self.diagonal_px = math.hypot(scene.width, scene.height)
-        blocked = scene.obstacle_mask.astype(np.uint8)
-        k = int(round(clearance_px))
-        if k > 0:
-            # Obstacles narrower than a few bodies (trees, pillars) are walked around by sliding
-            # along them; only larger ones (buildings) must not stand between start and goal.
-            small = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (8 * k + 1, 8 * k + 1))
-            blocked = cv2.morphologyEx(blocked, cv2.MORPH_OPEN, small)
-            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
-            blocked = cv2.dilate(blocked, kernel)
+        blocked = _sight_blockers(scene, int(round(clearance_px)))
         self.blocked = torch.from_numpy(blocked.astype(bool)).reshape(-1).to(device)
 
     def line_of_sight(self, start: Tensor, end: Tensor, samples: int = 64) -> Tensor:

@@ -21,6 +21,8 @@ agent costs 4 gathers regardless of r_env (the NSP code slices the map per agent
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -58,8 +60,8 @@ class ObstacleField:
 
     @classmethod
     def from_scene(cls, scene: Scene, device: str | torch.device = "cpu") -> ObstacleField:
-        """Tables for a `Scene`'s obstacle and weak masks."""
-        return cls(scene.obstacle_mask, scene.weak_mask, device)
+        """Tables for a `Scene`'s obstacle and weak masks (cached: scenes are immutable)."""
+        return _field_of(scene, str(device))
 
     def box_sums(self, col0: Tensor, col1: Tensor, row0: Tensor, row1: Tensor) -> Tensor:
         """``[..., 6]`` int64 sums over boxes [col0, col1) x [row0, row1) (already clipped)."""
@@ -111,3 +113,8 @@ class ObstacleField:
             force = force + weight * torch.where(present.unsqueeze(-1), term, 0.0)
         k = torch.as_tensor(k_env, dtype=position.dtype, device=position.device)
         return (k.unsqueeze(-1) if k.ndim > 0 else k) * force
+
+
+@functools.lru_cache(maxsize=16)
+def _field_of(scene: Scene, device: str) -> ObstacleField:
+    return ObstacleField(scene.obstacle_mask, scene.weak_mask, device)

@@ -1,0 +1,1 @@
+"""Experiments: the paper's density generalisation, benchmarks of policies and predictors."""
