@@ -12,7 +12,7 @@ import torch
 
 from nsp_env.cli import main
 
-SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export"]
+SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export", "density"]
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -76,9 +76,16 @@ def test_train_evaluate_export_smoke(tmp_path: Path, data_root: Path) -> None:
     result = run_cli("train", "--stage", "goal", *common)
     assert result.returncode == 0 and "resuming goal stage at epoch 1" in result.stdout
     result = run_cli(
-        "evaluate", "--checkpoint", str(run / "cvae" / "best.safetensors"),
-        "--goal-checkpoint", str(run / "goal" / "best.safetensors"),
-        "--data", str(data_root), "--subset", "40", "--json",
+        "evaluate",
+        "--checkpoint",
+        str(run / "cvae" / "best.safetensors"),
+        "--goal-checkpoint",
+        str(run / "goal" / "best.safetensors"),
+        "--data",
+        str(data_root),
+        "--subset",
+        "40",
+        "--json",
     )
     assert result.returncode == 0, result.stderr[-2000:]
     rows = {r["method"]: r for r in json.loads(result.stdout)["rows"]}
@@ -90,3 +97,25 @@ def test_evaluate_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     result = run_cli("evaluate", "--checkpoint", str(tmp_path / "nope.safetensors"))
     assert result.returncode == 2 and "does not exist" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_density_smoke(tmp_path: Path) -> None:
+    result = run_cli(
+        "density",
+        "--scene",
+        "corridor",
+        "--agents",
+        "10",
+        "20",
+        "--seeds",
+        "2",
+        "--model",
+        "sf25",
+        "--out",
+        str(tmp_path),
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "| corridor | 20 | sf25 |" in result.stdout
+    cells = json.loads((tmp_path / "cells.json").read_text())
+    assert len(cells) == 4 and all(len(c["rates_percent"]) == 3 for c in cells)
+    assert (tmp_path / "collision_rate_vs_agents.png").stat().st_size > 1000

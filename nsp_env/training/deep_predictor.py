@@ -70,7 +70,9 @@ def evaluate(model: LSTMPredictor, positions: Tensor, chunk: int = 4096) -> tupl
     """ADE / FDE of ``model`` on ``[A, 20, 2]`` windows (frames 0..7 in, 8..19 scored)."""
     model.eval()
     obs = model.config.obs_len
-    pred = torch.cat([model(positions[i : i + chunk, :obs]) for i in range(0, len(positions), chunk)])
+    pred = torch.cat(
+        [model(positions[i : i + chunk, :obs]) for i in range(0, len(positions), chunk)]
+    )
     return displacement_errors(pred, positions[:, obs:])
 
 
@@ -238,8 +240,8 @@ Use it as a closed-loop policy with `policies.predictor.lstm_predictor_policy()`
 * **Split**: train = {card["split"]["train"]}; validation = held-out training videos
   {", ".join(card["split"]["validation"])}; test = {card["split"]["test"]}.
 * **Command**: `{card["command"]}` ({card["threads"]} CPU thread).
-* **Wall time**: {card["wall_s"] / 60:.1f} min for {card["epochs_run"]} epochs; selected epoch
-  {card["best_epoch"]} (lowest validation ADE).
+* **Wall time**: {card["wall_s"] / 60:.1f} min for {card["epochs_run"]} epochs; selected
+  epoch {card["best_epoch"]} (lowest validation ADE).
 * **Loss**: mean L2 error over the 12 future positions; one random dihedral transform per
   trajectory per epoch; Adam, cosine learning-rate decay.
 

@@ -22,7 +22,7 @@ from nsp_env.training.trainer import StageConfig, train_stage
 STAGE_DEFAULTS = {
     "goal": StageConfig(stage="goal", epochs=150, lr=3e-4, batch_agents=512, max_minutes=30),
     "collision": StageConfig(
-        stage="collision", epochs=60, lr=1e-4, batch_agents=256, max_minutes=45
+        stage="collision", epochs=60, lr=1e-4, batch_agents=256, max_minutes=38
     ),
 }
 

@@ -44,6 +44,7 @@ class StageConfig:
         batch_agents: at most this many agents per update (whole windows stay together).
         seed: seeds the shuffling; epoch e uses seed + e, so a resumed run repeats the order.
         max_minutes: stop (after a complete epoch) once this much wall time has passed.
+        k_env_lr: Adam learning rate of the scalar k_env in stage 2, px^2/s^2 per update.
     """
 
     stage: str = "goal"
@@ -52,6 +53,7 @@ class StageConfig:
     batch_agents: int = 512
     seed: int = 0
     max_minutes: float = math.inf
+    k_env_lr: float = 0.5
 
 
 def window_batches(
@@ -122,7 +124,17 @@ def train_stage(
         p.requires_grad_(False)
     for p in trainable:
         p.requires_grad_(True)
-    optimiser = torch.optim.Adam(trainable, lr=config.lr)
+    if config.stage == "goal":
+        optimiser = torch.optim.Adam(trainable, lr=config.lr)
+    else:
+        # k_env is one scalar of order 65: at the networks' learning rate Adam would move it by
+        # ~1e-4 per update, i.e. never; it gets its own rate (and stays >= 0, see below).
+        optimiser = torch.optim.Adam(
+            [
+                {"params": list(model.collision.parameters()), "lr": config.lr},
+                {"params": [model.k_env], "lr": config.k_env_lr},
+            ]
+        )
     start_epoch, best = 0, {"val_ade": math.inf, "val_fde": math.inf, "epoch": -1}
     if resume and last.exists():
         state = torch.load(last, weights_only=True)
@@ -146,6 +158,8 @@ def train_stage(
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
+            with torch.no_grad():
+                model.k_env.clamp_(min=0.0)  # a repulsion strength: project onto k_env >= 0
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{losses[-1]:.2f}")
         val_ade, val_fde = validate(model, val, config.stage, val_fields or fields)
