@@ -63,29 +63,35 @@ class ObstacleField:
         """Tables for a `Scene`'s obstacle and weak masks (cached: scenes are immutable)."""
         return _field_of(scene, str(device))
 
-    def box_sums(self, col0: Tensor, col1: Tensor, row0: Tensor, row1: Tensor) -> Tensor:
-        """``[..., 6]`` int64 sums over boxes [col0, col1) x [row0, row1) (already clipped)."""
+    def box_sums(self, lo: Tensor, hi: Tensor) -> Tensor:
+        """``[K, 6]`` int64 sums over the boxes [lo, hi) (``[K, 2]`` clipped (col, row) corners).
+
+        One gather for all four corners of all boxes: S(hi) - S(col0, row1) - S(col1, row0) + S(lo).
+        """
         stride = self.width + 1
+        corners = torch.stack(
+            [
+                hi[:, 1] * stride + hi[:, 0],
+                hi[:, 1] * stride + lo[:, 0],
+                lo[:, 1] * stride + hi[:, 0],
+                lo[:, 1] * stride + lo[:, 0],
+            ]
+        )  # [4, K]
+        s = self.tables[:, corners]  # [6, 4, K]
+        return (s[:, 0] - s[:, 1] - s[:, 2] + s[:, 3]).T
 
-        def corner(r: Tensor, c: Tensor) -> Tensor:
-            return self.tables[:, (r * stride + c).reshape(-1)]
+    def view_box(self, position: Tensor, velocity: Tensor, r_env: float) -> tuple[Tensor, Tensor]:
+        """Clipped integer view boxes as (lo, hi) ``[K, 2]`` (col, row) int64 corners, [lo, hi).
 
-        total = corner(row1, col1) - corner(row0, col1) - corner(row1, col0) + corner(row0, col0)
-        return total.T.reshape(*col0.shape, 6)
-
-    def view_box(self, position: Tensor, velocity: Tensor, r_env: float) -> tuple[Tensor, ...]:
-        """Clipped integer view box (col0, col1, row0, row1), each ``[B, N]`` int64."""
-        side = int(round(r_env))
-        pixel = torch.floor(position).to(torch.int64)
-        sign = torch.sign(velocity).to(torch.int64)
-        # +1: [X, X + R); -1: [X - R, X); 0: [X - R/2, X + R/2)
-        start = pixel - side * (sign < 0) - (side // 2) * (sign == 0)
-        lo = torch.stack(
-            [start[..., 0].clamp(0, self.width), start[..., 1].clamp(0, self.height)], -1
-        )
-        end = start + side
-        hi = torch.stack([end[..., 0].clamp(0, self.width), end[..., 1].clamp(0, self.height)], -1)
-        return lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]
+        +v: [X, X + R); -v: [X - R, X); zero velocity on an axis: [X - R/2, X + R/2).
+        """
+        side = float(round(r_env))
+        shift = torch.where(velocity < 0, side, torch.where(velocity == 0, float(side // 2), 0.0))
+        start = torch.floor(position) - shift
+        limit = torch.tensor([self.width, self.height], dtype=start.dtype, device=start.device)
+        lo = torch.minimum(start.clamp_min(0.0), limit).to(torch.int64)
+        hi = torch.minimum((start + side).clamp_min(0.0), limit).to(torch.int64)
+        return lo, hi
 
     def repulsion(
         self,
@@ -96,21 +102,20 @@ class ObstacleField:
         lambda_weak: float,
         min_distance: float = 1.0,
     ) -> Tensor:
-        """F_env for every agent, ``[B, N, 2]`` px/s^2 (k_env in px^2/s^2)."""
-        col0, col1, row0, row1 = self.view_box(position.detach(), velocity.detach(), r_env)
-        sums = self.box_sums(col0, col1, row0, row1).to(position.dtype)  # [B, N, 6]
-        force = torch.zeros_like(position)
-        for cls, weight in ((0, 1.0), (1, lambda_weak)):
-            if weight == 0.0:
-                continue
-            count = sums[..., 3 * cls]
-            present = count > 0
-            # Centroid of pixel centres: mean index + 0.5.
-            centroid = sums[..., 3 * cls + 1 : 3 * cls + 3] / count.clamp_min(1).unsqueeze(-1)
-            delta = position - (centroid + 0.5)
-            dist_sq = (delta * delta).sum(-1).clamp_min(min_distance**2)
-            term = delta / dist_sq.unsqueeze(-1)
-            force = force + weight * torch.where(present.unsqueeze(-1), term, 0.0)
+        """F_env for every agent, ``[..., 2]`` px/s^2 (k_env in px^2/s^2, scalar or ``[...]``)."""
+        shape = position.shape
+        flat = position.reshape(-1, 2)
+        lo, hi = self.view_box(flat.detach(), velocity.reshape(-1, 2).detach(), r_env)
+        sums = self.box_sums(lo, hi).to(position.dtype).view(-1, 2, 3)  # [K, class, (n, sx, sy)]
+        count = sums[..., :1]
+        # Centroids of pixel centres (mean index + 0.5) of both classes at once: [K, 2, 2].
+        centroid = sums[..., 1:] / count.clamp_min(1.0) + 0.5
+        delta = flat[:, None, :] - centroid
+        dist_sq = (delta * delta).sum(-1, keepdim=True).clamp_min(min_distance**2)
+        weight = torch.tensor([1.0, lambda_weak], dtype=position.dtype, device=position.device)
+        # A class with no pixels in the box contributes nothing (weight times count > 0).
+        scale = weight.view(1, 2, 1) * (count > 0) / dist_sq
+        force = (delta * scale).sum(1).view(shape)
         k = torch.as_tensor(k_env, dtype=position.dtype, device=position.device)
         return (k.unsqueeze(-1) if k.ndim > 0 else k) * force
 

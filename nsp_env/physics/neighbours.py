@@ -62,17 +62,15 @@ def neighbour_mask(
     """Dense candidate test: (mask ``[B, N, N]``, r_nj ``[B, N, N, 2]``, d ``[B, N, N]``)."""
     offset = position[:, :, None, :] - position[:, None, :, :]  # r_nj = p_n - p_j
     distance = torch.linalg.vector_norm(offset, dim=-1)
-    n = position.shape[1]
-    not_self = ~torch.eye(n, dtype=torch.bool, device=position.device)
-    mask = alive[:, :, None] & alive[:, None, :] & not_self & (distance < r_col)
+    mask = (distance < r_col) & (alive[:, :, None] & alive[:, None, :])
+    mask.diagonal(dim1=1, dim2=2).fill_(False)  # j != n
     if omega < math.pi:
         speed = torch.linalg.vector_norm(velocity, dim=-1)  # [B, N]
         # cos(angle(p_j - p_n, v_n)) > cos(omega), written without a division:
-        # (p_j - p_n) . v_n > cos(omega) * d * |v_n|
-        ahead = -(offset * velocity[:, :, None, :]).sum(-1)
-        in_cone = ahead > math.cos(omega) * distance * speed[:, :, None]
-        stationary = (speed == 0)[:, :, None]
-        mask &= in_cone | stationary
+        # (p_j - p_n) . v_n > cos(omega) d |v_n|  <=>  r_nj . v_n < -cos(omega) |v_n| d
+        behind = torch.einsum("bnjk,bnk->bnj", offset, velocity)
+        in_cone = behind < distance * (-math.cos(omega) * speed).unsqueeze(-1)
+        mask &= in_cone | (speed == 0).unsqueeze(-1)
     return mask, offset, distance
 
 
@@ -108,14 +106,16 @@ def find_neighbours_dense(
     """All-pairs search, O(N^2) time and memory: the reference, and fastest for small N."""
     mask, offset, distance = neighbour_mask(position, velocity, alive, r_col, omega)
     mask = _keep_nearest(mask, distance, max_neighbours)
-    env, agent, other = mask.nonzero(as_tuple=True)
+    n = position.shape[1]
+    # Flat indices: one nonzero and two index_selects instead of 3-D advanced indexing.
+    flat = mask.view(-1).nonzero().squeeze(1)
     return NeighbourPairs(
-        env=env,
-        agent=agent,
-        other=other,
-        offset=offset[env, agent, other],
-        distance=distance[env, agent, other],
-        n_agents=position.shape[1],
+        env=flat // (n * n),
+        agent=(flat // n) % n,
+        other=flat % n,
+        offset=offset.view(-1, 2).index_select(0, flat),
+        distance=distance.view(-1).index_select(0, flat),
+        n_agents=n,
     )
 
 
