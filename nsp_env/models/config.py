@@ -40,6 +40,11 @@ class NSPConfig:
         obs_len, pred_len: observed (8) and predicted (12) frames of a window.
         cvae_latent_dim, cvae_sigma, cvae_data_scale: the CVAE's z size (16), its test-time
             standard deviation (1.3) and the position scale of its inputs (0.005).
+        collision_logit_init: initial bias of the k decoder's output. At -4, k_nj starts near
+            k_a sigmoid(-4) = 1.8 px/s^2 (SDD): stage 2 starts from the stage-1 dynamics and
+            learns repulsion where it helps, instead of from k = k_a / 2 = 50 px/s^2, which
+            makes every rollout worse than goal attraction alone. (The NSP release's initial
+            weights come from a file no script creates.)
     """
 
     dataset: str = "sdd"
@@ -64,6 +69,7 @@ class NSPConfig:
     cvae_latent_dim: int = 16
     cvae_sigma: float = 1.3
     cvae_data_scale: float = 0.005
+    collision_logit_init: float = -4.0
 
     @classmethod
     def for_dataset(cls, dataset: str, **overrides: Any) -> NSPConfig:

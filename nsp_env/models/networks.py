@@ -80,6 +80,7 @@ class CollisionNetwork(nn.Module):
         c = config.code_dim
         self.neighbour = mlp([4, 64, 256, c])
         self.decoder = mlp([2 * c, *config.decoder_dims, 1])
+        nn.init.constant_(self.decoder[-1].bias, config.collision_logit_init)
 
     def k(self, state: LSTMState, pair_agent: Tensor, neighbour_state: Tensor) -> Tensor:
         """``[P]`` k_nj for real pairs only.
