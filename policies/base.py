@@ -1,10 +1,13 @@
 """The policy protocol: whatever drives pedestrians, batched over environments and agents.
 
 A policy is reset for a set of agent slots and then, every step, returns accelerations for all
-slots at once (``[B, N, 2]`` px/s^2; rows outside its slots are ignored). It reads the simulator
-(state, scene, configuration) but never mutates it; per-agent memory (recurrent state, histories)
-is kept in tensors indexed by slot, so it follows agents as they appear and leave. All randomness
-comes from the generator handed to ``reset`` (the environment's own).
+slots at once (``[B, N, 2]`` px/s^2; rows outside its slots are ignored). A reset at step 0 (from
+``sim.reset``) starts a new episode and clears the policy's memory of every slot; a reset later in
+an episode restarts only the given slots (agents that appear), the others keep their memory. It
+reads the simulator (state, scene, configuration) but never mutates it; per-agent memory
+(recurrent state, histories) is kept in tensors indexed by slot, so it follows agents as they
+appear and leave. All randomness comes from the generator handed to ``reset`` (the environment's
+own).
 
 Optional extras a policy may have (the simulator and the helpers here look for them):
 
@@ -122,7 +125,9 @@ def straight_history(position: Tensor, velocity: Tensor, length: int, dt: float,
     Frame m is p - (length - 1 - m + lag0) dt v: the warm-up NSP and the predictors use for an
     agent that starts without observed frames.
     """
-    lag = torch.arange(length - 1 + lag0, lag0 - 1, -1, dtype=position.dtype, device=position.device)
+    lag = torch.arange(
+        length - 1 + lag0, lag0 - 1, -1, dtype=position.dtype, device=position.device
+    )
     return position.unsqueeze(-2) - (lag * dt)[:, None] * velocity.unsqueeze(-2)
 
 
@@ -170,7 +175,8 @@ class HistoryBuffer:
         state = sim.state
         fresh = straight_history(state.position, state.velocity, self.length, sim.config.dt)
         compatible = (
-            self.positions is not None
+            sim.step_count > 0  # at step 0 a new episode starts for every slot
+            and self.positions is not None
             and self.positions.shape == fresh.shape
             and 0 <= self.step <= sim.step_count
         )
@@ -200,7 +206,7 @@ class HistoryBuffer:
 
 
 def expand_histories(histories: Tensor | np.ndarray, n_envs: int, n_agents: int) -> Tensor:
-    """``[B, N, L, 2]`` float32 from ``[B, N, L, 2]``, ``[N, L, 2]`` (shared) or ``[B * N, L, 2]``."""
+    """``[B, N, L, 2]`` float32 from ``[B, N, L, 2]``, ``[N, L, 2]`` (shared) or ``[B N, L, 2]``."""
     h = torch.as_tensor(np.asarray(histories), dtype=torch.float32)
     if h.ndim == 3 and h.shape[0] == n_agents:
         h = h.expand(n_envs, *h.shape).clone()

@@ -121,8 +121,12 @@ class NSPParameterSource(NSPCrowdModel):
         g, c, origin = self._warm_rows(history)
         self._history = self._history.index_copy(0, rows, history)
         self.origin = self.origin.index_copy(0, rows, origin)
-        self.goal_state = tuple(s.index_copy(0, rows, n) for s, n in zip(self.goal_state, g, strict=True))
-        self.col_state = tuple(s.index_copy(0, rows, n) for s, n in zip(self.col_state, c, strict=True))
+        self.goal_state = tuple(
+            s.index_copy(0, rows, n) for s, n in zip(self.goal_state, g, strict=True)
+        )
+        self.col_state = tuple(
+            s.index_copy(0, rows, n) for s, n in zip(self.col_state, c, strict=True)
+        )
 
 
 class NSPPolicy(ForceModelPolicy):
@@ -187,8 +191,13 @@ class NSPPolicy(ForceModelPolicy):
         self.generator = generator
         source = self.parameter_source
         state = sim.state
-        partial = bool((state.alive & ~agents).any()) and source._history is not None
-        if partial and source._history.shape[0] == state.n_envs * state.n_agents:
+        partial = (
+            sim.step_count > 0  # at step 0 a new episode starts for everyone
+            and source._history is not None
+            and source._history.shape[0] == state.n_envs * state.n_agents
+            and bool((state.alive & ~agents).any())
+        )
+        if partial:
             source.reset_agents(state, agents)
         else:
             source.reset(state)

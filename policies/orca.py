@@ -109,7 +109,7 @@ class ORCAPolicy:
         self.max_speed_mps = max_speed_mps
         self.obstacles = obstacles
         self.simplify_px = simplify_px
-        self._polygons: dict[int, list[np.ndarray]] = {}
+        self._polygons: dict[int, tuple[object, list[np.ndarray]]] = {}
         self._sims: list = []
         self._shape: tuple[int, int] | None = None
 
@@ -122,10 +122,13 @@ class ORCAPolicy:
     def _build(self, sim: CrowdSimulator) -> None:
         mpp = sim.metres_per_pixel
         radius = sim.radius_px if self.radius_m is None else self.radius_m / mpp
-        key = id(sim.scene)
-        if self.obstacles and key not in self._polygons:
-            self._polygons[key] = obstacle_polygons(sim.scene.obstacle_mask, self.simplify_px)
-        polygons = self._polygons.get(key, []) if self.obstacles else []
+        polygons = []
+        if self.obstacles:
+            cached = self._polygons.get(id(sim.scene))
+            if cached is None or cached[0] is not sim.scene:  # keyed by identity, kept alive
+                cached = (sim.scene, obstacle_polygons(sim.scene.obstacle_mask, self.simplify_px))
+                self._polygons[id(sim.scene)] = cached
+            polygons = cached[1]
         self._sims = []
         for _ in range(sim.n_envs):
             rvo = self._pyrvo.RVOSimulator(

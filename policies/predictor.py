@@ -125,6 +125,7 @@ class PredictorPolicy:
         self.max_acceleration = max_acceleration
         self.history = HistoryBuffer(obs_len)
         self._with_context = _accepts_context(predictor)
+        self.card: dict = {}  #: model card of a shipped predictor (`lstm_predictor_policy`)
         self.generator: torch.Generator | None = None
         self.plan: Tensor | None = None  #: [B, N, H, 2] px, absolute
         self.age: Tensor | None = None  #: [B, N] steps since each slot's plan was made
@@ -134,6 +135,8 @@ class PredictorPolicy:
     def reset(self, sim: CrowdSimulator, agents: Tensor, generator: torch.Generator) -> None:
         self.generator = generator
         self.history.reset(sim, agents)
+        if sim.step_count == 0:
+            self.age, self.plan = None, None  # a new episode: forget every plan
         self._age_to(sim)
         self.age = torch.where(agents, torch.full_like(self.age, 1 << 30), self.age)
 
@@ -147,7 +150,8 @@ class PredictorPolicy:
 
     def _age_to(self, sim: CrowdSimulator) -> None:
         shape = (sim.n_envs, sim.n_agents)
-        if self.age is None or self.age.shape != shape or self._step > sim.step_count:
+        stale = self._step > sim.step_count or (sim.step_count == 0 and self._step != 0)
+        if self.age is None or self.age.shape != shape or stale:
             self.age = torch.full(shape, 1 << 30, dtype=torch.int64, device=sim.device)
             self.plan = None
         else:

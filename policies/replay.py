@@ -63,7 +63,7 @@ class ReplayPolicy:
         start_frame: int = 0,
         after_end: str = "stop",
     ) -> ReplayPolicy:
-        """Replay a dataset batch's agents (``[A, 20, 2]`` px) in slots first_slot.. first_slot+A."""
+        """Replay a dataset batch's agents (``[A, 20, 2]`` px) in slots ``first_slot`` onwards."""
         if batch.units != "px":
             raise ValueError("replayed windows must be in pixels (the scene's units)")
         a = batch.num_agents
@@ -95,7 +95,7 @@ class ReplayPolicy:
                 f"tracks are for {list(self.tracks.shape[:2])} (B, N) slots; the simulator has "
                 f"{list(shape)}"
             )
-        if self._reset_step is None or self._reset_step.shape != shape:
+        if self._reset_step is None or self._reset_step.shape != shape or sim.step_count == 0:
             self._reset_step = torch.full(shape, sim.step_count, dtype=torch.int64)
         self._reset_step = torch.where(agents.cpu(), sim.step_count, self._reset_step)
         self._tracks = self.tracks.expand(sim.n_envs, -1, -1, -1).to(sim.device)

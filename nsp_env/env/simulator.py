@@ -105,6 +105,15 @@ class CrowdSimulator:
                 f"force_config.dt = {self.force_config.dt} s differs from config.dt = "
                 f"{self.config.dt} s; set both to the same time step"
             )
+        if background_policy is not None and not (
+            callable(getattr(background_policy, "act", None))
+            and callable(getattr(background_policy, "reset", None))
+        ):
+            raise TypeError(
+                f"background_policy must be a policy with reset(sim, agents, generator) and "
+                f"act(sim, agents) (policies.base.Policy), got {type(background_policy).__name__}; "
+                "pass a ParameterSource as crowd_model instead"
+            )
         self.background_policy = background_policy
         source = getattr(background_policy, "parameter_source", None)
         self._background_fast = source is not None
@@ -350,7 +359,9 @@ class CrowdSimulator:
         background = state.alive & ~exposed
         if not self._background_fast:
             actions = policy.act(self, background)
-            control = actions if control is None else torch.where(exposed[..., None], control, actions)
+            control = (
+                actions if control is None else torch.where(exposed[..., None], control, actions)
+            )
             controlled = None  # every live agent now follows `control`
         alpha_fn = getattr(policy, "alpha", None)
         if alpha_fn is not None:
