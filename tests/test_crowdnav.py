@@ -161,11 +161,12 @@ def test_standing_still_in_a_crowd_is_touched() -> None:
 
     ends = CrowdNavEnv(**kwargs, terminate_on_collision=True)
     obs, _ = ends.reset(seed=1)
-    for k in range(60):
+    steps = 0
+    term = trunc = False
+    while not (term or trunc):
         obs, _, term, trunc, info = ends.step(brake(obs))
-        if term or trunc:
-            break
-    assert term and k == touched and info["collision"] and not info["is_success"]
+        steps += 1
+    assert term and steps == touched + 1 and info["collision"] and not info["is_success"]
 
 
 def test_action_validation() -> None:
@@ -208,9 +209,8 @@ def test_robot_speed_and_acceleration_limits() -> None:
 
 
 def test_background_policy_options() -> None:
-    from policies import SocialForcePolicy
-
     from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS
+    from policies import ConstantVelocityPolicy, SocialForcePolicy
 
     assert CrowdNavEnv(**SMALL, background_policy="sf50").sim.crowd_model.k_pair == 50.0
     src = SOCIAL_FORCE_PRESETS["sf25"]
@@ -218,6 +218,18 @@ def test_background_policy_options() -> None:
     policy = SocialForcePolicy(k_pair=40.0)
     env = CrowdNavEnv(**SMALL, background_policy=policy)
     assert env.sim.crowd_model is policy.parameter_source
+    # Any Policy object drives the background through the simulator.
+    still = CrowdNavEnv(**SMALL, background_policy=ConstantVelocityPolicy())
+    still.reset(seed=0)
+    v0 = still.sim.state.velocity[0, 1:].clone()
+    still.step(np.zeros(2, np.float32))
+    kept = torch.linalg.vector_norm(still.sim.state.velocity[0, 1:] - v0, dim=-1) < 1e-4
+    assert float(kept.float().mean()) >= 0.75  # all but those sliding along a wall
+    forced = CrowdNavEnv(**SMALL, background_policy="sf25")
+    forced.reset(seed=0)
+    forced.step(np.zeros(2, np.float32))
+    kept = torch.linalg.vector_norm(forced.sim.state.velocity[0, 1:] - v0, dim=-1) < 1e-4
+    assert float(kept.float().mean()) < 0.25
     with pytest.raises(ValueError, match="unknown crowd model"):
         CrowdNavEnv(**SMALL, background_policy="nope")
     with pytest.raises(TypeError, match="background_policy"):

@@ -36,6 +36,10 @@ Info (every step)
     acceleration is the action, ``info["acceleration"]``), ``arrived``, ``action_clipped``,
     ``speed_limited``, ``elapsed`` (s); on the last step ``is_success``; on arrival
     ``time_to_goal`` (s).
+Processes
+    built inside a worker process (``gymnasium.vector.AsyncVectorEnv``, SB3's
+    ``SubprocVecEnv``), the env sets torch to one intra-op thread: torch's OpenMP pool is not
+    fork-safe, so without it a forked worker hangs when its parent has run multi-threaded ops.
 Randomness
     only the simulator's own ``torch.Generator``: ``reset(seed=s)`` seeds it, ``reset()``
     continues its stream. Gymnasium's ``np_random`` is seeded as the API asks but never used.
@@ -46,6 +50,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+import multiprocessing
 from collections.abc import Mapping
 from typing import Any
 
@@ -82,24 +87,27 @@ def _crowd_arguments(background_policy: Any, scene: Scene, config: CrowdConfig) 
     if isinstance(background_policy, str):
         source, force_config = make_crowd_model(background_policy, scene, config)
         return {"crowd_model": source, "force_config": force_config}
-    # A force-model policy (policies.ForceModelPolicy / SocialForcePolicy) is its parameter
-    # source; the simulator computes its forces once per step.
-    source = getattr(background_policy, "parameter_source", None)
-    if isinstance(source, ParameterSource):
-        return {"crowd_model": source}
     if isinstance(background_policy, ParameterSource):
         return {"crowd_model": background_policy}
-    if hasattr(background_policy, "act") and hasattr(background_policy, "reset"):
+    if callable(getattr(background_policy, "act", None)) and callable(
+        getattr(background_policy, "reset", None)
+    ):
         if _simulator_accepts("background_policy"):
             return {"background_policy": background_policy}
+        # Older simulators: a force-model policy (ForceModelPolicy, SocialForcePolicy) is its
+        # parameter source.
+        source = getattr(background_policy, "parameter_source", None)
+        if isinstance(source, ParameterSource):
+            return {"crowd_model": source}
         raise TypeError(
-            "this CrowdSimulator cannot run a general Policy object as the background crowd yet; "
+            "this CrowdSimulator cannot run a general Policy object as the background crowd; "
             "pass a crowd model name ('nsp', 'sf25', 'sf50', 'nsp:<checkpoint>'), a "
             "ParameterSource, or a ForceModelPolicy"
         )
     raise TypeError(
         "background_policy must be a crowd model name ('nsp', 'sf25', 'sf50', "
-        f"'nsp:<checkpoint>'), a ParameterSource or a Policy, got {type(background_policy)!r}"
+        "'nsp:<checkpoint>'), a ParameterSource or a policies.Policy, got "
+        f"{type(background_policy).__name__}"
     )
 
 
@@ -111,9 +119,11 @@ class CrowdNavEnv(gymnasium.Env):
             or a `Scene`.
         n_background: background pedestrians (overrides ``config.n_agents``: N = n_background + 1).
         background_policy: what drives the background crowd: a crowd model name ("nsp",
-            "sf25", "sf50", "nsp:<checkpoint>"), a `ParameterSource`, or a `policies` Policy
-            (force-model policies always; others when the simulator supports them). None: "nsp"
-            when its checkpoint is shipped, else "sf25".
+            "sf25", "sf50", "nsp:<checkpoint>", through `make_crowd_model`), a
+            `ParameterSource` (the simulator's ``crowd_model``), or a `policies` Policy object
+            (forwarded as the simulator's ``background_policy``: NSPPolicy, SocialForcePolicy,
+            ORCAPolicy, ReplayPolicy, ...). None: "nsp" when its checkpoint is shipped, else
+            "sf25".
         config: episode configuration; default ``CrowdConfig(on_goal="respawn")`` so that the
             background keeps its density for the whole episode (background agents that arrive
             walk on to a new goal; the controlled agent's episode ends on arrival either way).
@@ -146,6 +156,11 @@ class CrowdNavEnv(gymnasium.Env):
         render_mode: str | None = None,
         data_root: str | None = None,
     ):
+        if multiprocessing.parent_process() is not None:
+            # A vector-env worker (AsyncVectorEnv, SB3's SubprocVecEnv): one torch thread. The
+            # crowd's tensors are small, and torch's OpenMP pool is not fork-safe: a forked
+            # worker whose parent ran multi-threaded torch ops would hang on its first one.
+            torch.set_num_threads(1)
         config = config or CrowdConfig(on_goal="respawn")
         changes: dict[str, Any] = {}
         if n_background is not None:
@@ -313,9 +328,7 @@ class CrowdNavEnv(gymnasium.Env):
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:
-            raise ValueError(
-                f"unknown reset options {unknown}; known: {', '.join(RESET_OPTIONS)}"
-            )
+            raise ValueError(f"unknown reset options {unknown}; known: {', '.join(RESET_OPTIONS)}")
         self.sim.reset(seed=seed, **options)
         self._clip_velocity()
         self._done = False

@@ -1,0 +1,289 @@
+"""Train Stable-Baselines3 PPO on ``nsp_env/CrowdNav-v0`` and compare it with crowd-model agents.
+
+One learned pedestrian crosses a crowd driven by the background policy (NSP when its checkpoint
+is shipped, else the hand-tuned social force sf25). After training, the PPO agent and agents
+driven by the crowd models' own forces (NSP-SFM and the social force, through the same action
+path: the a_max box and the speed limit) walk the same evaluation episodes (same seeds, so the
+same starts, goals and crowd), and a markdown table reports success rate, collision rate and
+mean time to goal.
+
+    pip install -e ".[rl]"
+    python examples/sb3_crowdnav.py --timesteps 60000 --eval-episodes 20 --out crowdnav_ppo
+
+Writes ``<out>/learning_curve.png``, ``<out>/results.json``, ``<out>/results.md`` and the
+trained model ``<out>/ppo_crowdnav.zip``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import torch
+
+import nsp_env  # noqa: F401 - registers nsp_env/CrowdNav-v0
+from nsp_env.env.crowdnav import CrowdNavEnv, default_background_policy
+from nsp_env.env.registration import CROWDNAV_ID
+
+Act = Callable[[np.ndarray, CrowdNavEnv], np.ndarray]
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--timesteps", type=int, default=60_000, help="PPO training steps")
+    p.add_argument("--eval-episodes", type=int, default=20, help="evaluation episodes per agent")
+    p.add_argument("--out", type=Path, default=Path("crowdnav_ppo"), help="output folder")
+    p.add_argument("--scene", default="corridor", help="scene (default: corridor)")
+    p.add_argument("--n-background", type=int, default=20, help="background pedestrians")
+    p.add_argument(
+        "--background",
+        default=None,
+        help="background crowd model: nsp, sf25, sf50 (default: nsp if shipped, else sf25)",
+    )
+    p.add_argument("--max-steps", type=int, default=150, help="episode limit, steps of 0.4 s")
+    p.add_argument("--n-envs", type=int, default=4, help="parallel training envs (in-process)")
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    return p.parse_args(argv)
+
+
+def env_kwargs(args: argparse.Namespace) -> dict:
+    return {
+        "scene": args.scene,
+        "n_background": args.n_background,
+        "background_policy": args.background,
+        "max_steps": args.max_steps,
+    }
+
+
+class LearningCurve:
+    """SB3 callback body: (timestep, return, success, collided) of each finished episode."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, float, float, float]] = []
+
+    def make_callback(self):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        curve = self
+
+        class _Callback(BaseCallback):
+            def _on_step(self) -> bool:
+                for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
+                    if done and "episode" in info:
+                        curve.rows.append(
+                            (
+                                self.num_timesteps,
+                                float(info["episode"]["r"]),
+                                float(info.get("is_success", False)),
+                                float(info.get("collision_count", 0) > 0),
+                            )
+                        )
+                return True
+
+        return _Callback()
+
+    def plot(self, path: Path, title: str) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+        if self.rows:
+            t, ret, success, collided = (np.asarray(c) for c in zip(*self.rows, strict=True))
+            w = max(1, min(50, len(t) // 10))
+            kernel = np.ones(w) / w
+
+            def smooth(x: np.ndarray) -> np.ndarray:
+                return np.convolve(x, kernel, mode="valid") if len(x) >= w else x
+
+            ts = t[w - 1 :] if len(t) >= w else t
+            ax1.plot(t, ret, ".", alpha=0.25, color="tab:blue", label="episode")
+            ax1.plot(ts, smooth(ret), color="tab:blue", label=f"mean of {w}")
+            ax2.plot(ts, smooth(success), color="tab:green", label="success")
+            ax2.plot(ts, smooth(collided), color="tab:red", label="collided")
+        ax1.set(xlabel="timesteps", ylabel="episode return", title="PPO return")
+        ax2.set(xlabel="timesteps", ylabel=f"rate (running mean of {w if self.rows else 1})")
+        ax2.set(ylim=(-0.05, 1.05), title="success / collision")
+        for ax in (ax1, ax2):
+            ax.grid(alpha=0.3)
+            if self.rows:
+                ax.legend(loc="best", fontsize=8)
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+
+
+def train(args: argparse.Namespace, curve: LearningCurve):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = make_vec_env(
+        CROWDNAV_ID,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        env_kwargs=env_kwargs(args),
+        # PPO's Gaussian policy works on [-1, 1]; the env's actions are m/s^2 in [-a, a].
+        wrapper_class=gymnasium.wrappers.RescaleAction,
+        wrapper_kwargs={
+            "min_action": np.full(2, -1.0, np.float32),
+            "max_action": np.full(2, 1.0, np.float32),
+        },
+    )
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.99)
+    n_steps = int(max(16, min(256, args.timesteps // args.n_envs)))
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=min(256, n_steps * args.n_envs),
+        n_epochs=10,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        ent_coef=0.0,
+        policy_kwargs={"net_arch": [128, 128]},
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+    model.learn(total_timesteps=args.timesteps, callback=curve.make_callback())
+    venv.training = False
+    return model, venv
+
+
+def ppo_actor(model, venv) -> Act:
+    def act(obs: np.ndarray, env: CrowdNavEnv) -> np.ndarray:
+        action, _ = model.predict(venv.normalize_obs(obs[None]), deterministic=True)
+        high = env.action_space.high
+        return (np.clip(action[0], -1.0, 1.0) * high).astype(np.float32)
+
+    return act
+
+
+def crowd_model_actor(name: str, env: CrowdNavEnv) -> Callable[[], Act]:
+    """An agent that follows the crowd model ``name``'s own NSP-SFM forces (F_goal + F_col +
+    F_env at the current state), sent as its action; a fresh model per episode."""
+    from nsp_env.crowd_models import make_crowd_model
+    from policies import ForceModelPolicy
+
+    def new_episode() -> Act:
+        source, _ = make_crowd_model(name, env.scene, env.config)
+        policy = ForceModelPolicy(source)
+        mask = torch.zeros(1, env.config.n_agents, dtype=torch.bool)
+        mask[0, 0] = True
+        policy.reset(env.sim, mask, env.sim.generator)
+        mpp = env.scene.metres_per_pixel
+
+        def act(obs: np.ndarray, env: CrowdNavEnv) -> np.ndarray:
+            accel = policy.act(env.sim, mask)[0, 0].double().numpy() * mpp
+            return np.clip(accel, env.action_space.low, env.action_space.high).astype(np.float32)
+
+        return act
+
+    return new_episode
+
+
+def evaluate(env: CrowdNavEnv, new_actor: Callable[[], Act], seeds: list[int]) -> dict:
+    successes, collided, times, min_gaps = [], [], [], []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        act = new_actor()
+        while True:
+            obs, _, terminated, truncated, info = env.step(act(obs, env))
+            if terminated or truncated:
+                break
+        successes.append(bool(info["is_success"]))
+        collided.append(info["collision_count"] > 0)
+        if info["is_success"]:
+            times.append(info["time_to_goal"])
+        min_gaps.append(info["episode_min_distance"])
+    return {
+        "episodes": len(seeds),
+        "success_rate": float(np.mean(successes)),
+        "collision_rate": float(np.mean(collided)),
+        "mean_time_to_goal_s": float(np.mean(times)) if times else None,  # no success: None
+        "mean_min_distance_m": float(np.mean(min_gaps)),
+    }
+
+
+def markdown_table(results: dict[str, dict | None]) -> str:
+    lines = [
+        "| agent | success rate | collision rate | mean time to goal (s) |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name, r in results.items():
+        if r is None:
+            lines.append(f"| {name} | n/a | n/a | n/a |")
+            continue
+        ttg = r["mean_time_to_goal_s"]
+        ttg = "-" if ttg is None else f"{ttg:.1f}"
+        lines.append(f"| {name} | {r['success_rate']:.2f} | {r['collision_rate']:.2f} | {ttg} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    background = args.background or default_background_policy()
+    args.background = background
+    start = time.perf_counter()
+
+    curve = LearningCurve()
+    model, venv = train(args, curve)
+    train_s = time.perf_counter() - start
+    model.save(args.out / "ppo_crowdnav.zip")
+    curve.plot(
+        args.out / "learning_curve.png",
+        f"PPO on CrowdNav-v0: {args.scene}, {args.n_background} background ({background}), "
+        f"{args.timesteps} steps",
+    )
+
+    env = CrowdNavEnv(**env_kwargs(args))
+    seeds = list(range(args.eval_seed, args.eval_seed + args.eval_episodes))
+    actor = ppo_actor(model, venv)
+    results: dict[str, dict | None] = {"PPO": evaluate(env, lambda: actor, seeds)}
+    from nsp_env.models.registry import shipped_checkpoints
+
+    if "sdd" in shipped_checkpoints():
+        results["NSP-SFM agent"] = evaluate(env, crowd_model_actor("nsp", env), seeds)
+    else:
+        results["NSP-SFM agent (checkpoint not shipped yet)"] = None
+    results["social-force agent (sf25)"] = evaluate(env, crowd_model_actor("sf25", env), seeds)
+    wall = time.perf_counter() - start
+
+    table = markdown_table(results)
+    settings = (
+        f"scene {args.scene}, {args.n_background} background pedestrians driven by {background}, "
+        f"max {args.max_steps} steps of 0.4 s; PPO {args.timesteps} timesteps "
+        f"({len(curve.rows)} training episodes, {train_s:.0f} s); "
+        f"{args.eval_episodes} evaluation episodes, seeds {seeds[0]}..{seeds[-1]}; "
+        f"wall time {wall:.0f} s"
+    )
+    print(settings)
+    print(table)
+    (args.out / "results.md").write_text(settings + "\n\n" + table + "\n")
+    summary = {
+        "settings": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "train_seconds": train_s,
+        "wall_seconds": wall,
+        "training_episodes": len(curve.rows),
+        "eval_seeds": seeds,
+        "results": results,
+    }
+    (args.out / "results.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
