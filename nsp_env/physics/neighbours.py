@@ -52,26 +52,45 @@ class NeighbourPairs:
         return self.env * self.n_agents + self.other
 
 
+def in_neighbourhood(
+    dx: Tensor, dy: Tensor, vx: Tensor, vy: Tensor, r_col: float, omega: float
+) -> tuple[Tensor, Tensor]:
+    """Geometric test of Omega_n for r_nj = (dx, dy) = p_n - p_j and v_n = (vx, vy) (broadcast).
+
+    Returns (mask, d^2). The cone test cos(angle(p_j - p_n, v_n)) > cos(omega) is evaluated
+    without square roots: with b = r_nj . v_n, it reads b < -cos(omega) |v_n| d, i.e. for
+    omega < pi/2, b < 0 and b^2 > cos^2(omega) |v_n|^2 d^2. A stationary agent (v_n = 0) sees the
+    full circle.
+    """
+    d2 = dx * dx + dy * dy
+    mask = d2 < r_col * r_col
+    if omega >= math.pi:
+        return mask, d2
+    behind = dx * vx + dy * vy
+    speed2 = vx * vx + vy * vy
+    c = math.cos(omega)
+    if c > 0:
+        in_cone = (behind < 0) & (behind * behind > (c * c) * speed2 * d2)
+    else:
+        in_cone = behind < -c * torch.sqrt(speed2 * d2)
+    return mask & (in_cone | (speed2 == 0)), d2
+
+
 def neighbour_mask(
     position: Tensor,
     velocity: Tensor,
     alive: Tensor,
     r_col: float,
     omega: float,
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Dense candidate test: (mask ``[B, N, N]``, r_nj ``[B, N, N, 2]``, d ``[B, N, N]``)."""
-    offset = position[:, :, None, :] - position[:, None, :, :]  # r_nj = p_n - p_j
-    distance = torch.linalg.vector_norm(offset, dim=-1)
-    mask = (distance < r_col) & (alive[:, :, None] & alive[:, None, :])
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Dense candidate test: (mask ``[B, N, N]``, dx, dy, d^2 ``[B, N, N]``), r_nj = (dx, dy)."""
+    x, y = position[..., 0], position[..., 1]
+    dx = x[:, :, None] - x[:, None, :]  # r_nj = p_n - p_j
+    dy = y[:, :, None] - y[:, None, :]
+    mask, d2 = in_neighbourhood(dx, dy, velocity[..., 0:1], velocity[..., 1:2], r_col, omega)
+    mask &= alive[:, :, None] & alive[:, None, :]
     mask.diagonal(dim1=1, dim2=2).fill_(False)  # j != n
-    if omega < math.pi:
-        speed = torch.linalg.vector_norm(velocity, dim=-1)  # [B, N]
-        # cos(angle(p_j - p_n, v_n)) > cos(omega), written without a division:
-        # (p_j - p_n) . v_n > cos(omega) d |v_n|  <=>  r_nj . v_n < -cos(omega) |v_n| d
-        behind = torch.einsum("bnjk,bnk->bnj", offset, velocity)
-        in_cone = behind < distance * (-math.cos(omega) * speed).unsqueeze(-1)
-        mask &= in_cone | (speed == 0).unsqueeze(-1)
-    return mask, offset, distance
+    return mask, dx, dy, d2
 
 
 def _keep_nearest(mask: Tensor, distance: Tensor, k: int, index: Tensor | None = None) -> Tensor:
@@ -104,17 +123,18 @@ def find_neighbours_dense(
     max_neighbours: int,
 ) -> NeighbourPairs:
     """All-pairs search, O(N^2) time and memory: the reference, and fastest for small N."""
-    mask, offset, distance = neighbour_mask(position, velocity, alive, r_col, omega)
-    mask = _keep_nearest(mask, distance, max_neighbours)
+    mask, dx, dy, d2 = neighbour_mask(position, velocity, alive, r_col, omega)
+    mask = _keep_nearest(mask, d2, max_neighbours)
     n = position.shape[1]
-    # Flat indices: one nonzero and two index_selects instead of 3-D advanced indexing.
+    # Flat indices: one nonzero and index_selects instead of 3-D advanced indexing.
     flat = mask.view(-1).nonzero().squeeze(1)
+    offset = torch.stack([dx.reshape(-1)[flat], dy.reshape(-1)[flat]], -1)
     return NeighbourPairs(
         env=flat // (n * n),
         agent=(flat // n) % n,
         other=flat % n,
-        offset=offset.view(-1, 2).index_select(0, flat),
-        distance=distance.view(-1).index_select(0, flat),
+        offset=offset,
+        distance=torch.sqrt(d2.reshape(-1)[flat]),
         n_agents=n,
     )
 
@@ -176,23 +196,20 @@ def find_neighbours_grid(
     candidate = order[gather_at].reshape(b * n, 9 * load)  # flat agent index
     valid = valid.reshape(b * n, 9 * load)
 
-    offset = flat_pos[:, None, :] - flat_pos[candidate]  # r_nj = p_n - p_j, [A, C, 2]
-    distance = torch.linalg.vector_norm(offset, dim=-1)
+    dx = flat_pos[:, 0:1] - flat_pos[candidate, 0]  # r_nj = p_n - p_j, [A, C]
+    dy = flat_pos[:, 1:2] - flat_pos[candidate, 1]
+    mask, d2 = in_neighbourhood(dx, dy, flat_vel[:, 0:1], flat_vel[:, 1:2], r_col, omega)
     self_index = torch.arange(b * n, device=device)[:, None]
-    mask = valid & flat_alive[:, None] & (candidate != self_index) & (distance < r_col)
-    if omega < math.pi:
-        speed = torch.linalg.vector_norm(flat_vel, dim=-1)[:, None]
-        ahead = -(offset * flat_vel[:, None, :]).sum(-1)
-        mask &= (ahead > math.cos(omega) * distance * speed) | (speed == 0)
-    mask = _keep_nearest(mask, distance, max_neighbours, index=candidate)
+    mask &= valid & flat_alive[:, None] & (candidate != self_index)
+    mask = _keep_nearest(mask, d2, max_neighbours, index=candidate)
     row, col = mask.nonzero(as_tuple=True)
     other_flat = candidate[row, col]
     return NeighbourPairs(
         env=row // n,
         agent=row % n,
         other=other_flat % n,
-        offset=offset[row, col],
-        distance=distance[row, col],
+        offset=torch.stack([dx[row, col], dy[row, col]], -1),
+        distance=torch.sqrt(d2[row, col]),
         n_agents=n,
     )
 
