@@ -178,3 +178,26 @@ def test_fixed_theta_rollout_matches_goal_only_physics(sdd_test) -> None:
         v = v + 0.4 * (v_des - v) / 0.5
         p = p + 0.4 * v
         torch.testing.assert_close(pred[:, step], p, rtol=1e-5, atol=1e-3)
+
+
+SHIPPED_SDD = Path(__file__).resolve().parent.parent / "nsp_env" / "checkpoints" / "sdd.safetensors"
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not SHIPPED_SDD.is_file(), reason="the SDD checkpoint is not shipped yet")
+def test_shipped_sdd_checkpoint_reproduces_its_model_card(sdd_test) -> None:
+    """The card's golden subset (first windows of the NSP test set, Y-net goals, best of 20,
+    deterministic NSP-SFM) is recomputed from the shipped file."""
+    from nsp_env.evaluation.sdd import evaluate_sdd
+    from nsp_env.training.data import first_windows, sdd_fields
+
+    model, cvae, card = load_nsp(SHIPPED_SDD)
+    assert cvae is not None and card["name"] == "sdd"
+    golden = card["golden_subset"]
+    batch, _ = sdd_test
+    subset = first_windows(batch, golden["first_agents"])
+    assert subset.num_agents == golden["agents"]
+    rows = evaluate_sdd(subset, sdd_fields(subset), model, goal_source="ynet")
+    row = next(r for r in rows if r.method == "NSP-SFM deterministic")
+    assert row.ade == pytest.approx(golden["ade_px"], abs=1e-3)
+    assert row.fde == pytest.approx(golden["fde_px"], abs=1e-3)

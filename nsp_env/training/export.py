@@ -12,8 +12,11 @@ from pathlib import Path
 from nsp_env.evaluation.sdd import evaluate_sdd, format_table
 from nsp_env.models.checkpoint import load_nsp, save_nsp
 from nsp_env.models.registry import CHECKPOINT_DIR
-from nsp_env.training.data import load_sdd
+from nsp_env.training.data import first_windows, load_sdd, sdd_fields
 from nsp_env.training.trainer import validate
+
+#: Pedestrians (whole windows) of the NSP test set in the model card's golden subset.
+GOLDEN_SUBSET_AGENTS = 200
 
 
 def _stage_log(run: Path, stage: str) -> dict:
@@ -41,6 +44,10 @@ def export_checkpoint(
     (val, val_fields), (test, test_fields) = data["val"], data["test"]
     val_ade, val_fde = validate(model, val, "collision", val_fields)
     rows = evaluate_sdd(test, test_fields, model, goal_model, cvae, goal_source="ynet")
+    # A fixed subset whose deterministic numbers a test recomputes from the shipped file.
+    subset = first_windows(test, GOLDEN_SUBSET_AGENTS)
+    golden = evaluate_sdd(subset, sdd_fields(subset, root), model, goal_source="ynet")
+    golden_row = next(r for r in golden if r.method == "NSP-SFM deterministic")
     gt_rows = evaluate_sdd(test, test_fields, model, goal_model, None, goal_source="gt")
     card = {
         **card,
@@ -57,6 +64,12 @@ def export_checkpoint(
         "goal_stage_best": {k: goal_card.get(k) for k in ("epoch", "val_ade", "val_fde")},
         "validation_gt_goals": {"ade_px": val_ade, "fde_px": val_fde},
         "test": [dataclasses.asdict(r) for r in rows + gt_rows],
+        "golden_subset": {
+            "first_agents": GOLDEN_SUBSET_AGENTS,
+            "agents": subset.num_agents,
+            "ade_px": golden_row.ade,
+            "fde_px": golden_row.fde,
+        },
         "exported": time.strftime("%Y-%m-%d"),
     }
     target = save_nsp(out_dir / f"{name}.safetensors", model, cvae, card=card)
