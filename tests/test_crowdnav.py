@@ -203,9 +203,95 @@ def test_robot_speed_and_acceleration_limits() -> None:
         assert float(moved) * env.scene.metres_per_pixel <= 0.8 * 0.4 + 1e-4
         position = env.sim.state.position[0, 0].clone()
     assert limited
-    with pytest.raises(NotImplementedError, match="per-agent radii"):
-        CrowdNavEnv(**SMALL, radius_m=0.5)
-    assert CrowdNavEnv(**SMALL, radius_m=0.3).radius_m == pytest.approx(0.3)
+    same = CrowdNavEnv(**SMALL, radius_m=0.3)  # the corridor crowd's radius: nothing changes
+    assert same.radius_m == pytest.approx(0.3) and same.sim.uniform_radius
+    with pytest.raises(ValueError, match="radius_m"):
+        CrowdNavEnv(**SMALL, radius_m=0.0)
+
+
+R_ROBOT, R_PED = 0.6, 0.3  # m (corridor: 0.04 m/px, the crowd's radius 7.5 px = 0.3 m)
+
+
+def _standing_pair(gap_m: float, radius_m: float | None):
+    """A controlled agent and one background pedestrian, both at rest, ``gap_m`` apart, the
+    pedestrian keeping its (zero) velocity; one step of standing still."""
+    from policies import ConstantVelocityPolicy
+
+    env = CrowdNavEnv(
+        scene="corridor",
+        n_background=1,
+        max_steps=5,
+        radius_m=radius_m,
+        background_policy=ConstantVelocityPolicy(),
+    )
+    mpp = env.scene.metres_per_pixel
+    positions = np.array([[750.0, 150.0], [750.0 + gap_m / mpp, 150.0]])
+    goals = np.array([[1400.0, 150.0], [100.0, 150.0]])
+    env.reset(seed=0, options={"positions_px": positions, "goals_px": goals})
+    env.sim.state = env.sim.state.replace(velocity=torch.zeros_like(env.sim.state.velocity))
+    *_, info = env.step(np.zeros(2, np.float32))
+    assert info["min_distance"] == pytest.approx(gap_m, abs=1e-4)  # nobody moved
+    return env, info
+
+
+def test_robot_radius_sets_the_contact_distance() -> None:
+    robot, info = _standing_pair(0.8, R_ROBOT)  # 2 r_ped < 0.8 m < r_robot + r_ped
+    assert robot.radius_m == R_ROBOT and robot.crowd_radius_m == pytest.approx(R_PED)
+    radii = robot.sim.radii_px[0] * robot.scene.metres_per_pixel
+    torch.testing.assert_close(radii, torch.tensor([R_ROBOT, R_PED]))
+    assert not robot.sim.uniform_radius and robot.sim.radius_px == pytest.approx(7.5)
+    assert info["collision"] and info["collision_count"] == 1
+    _, info = _standing_pair(0.8, None)  # a pedestrian-sized agent at that distance: no contact
+    assert not info["collision"]
+    _, info = _standing_pair(R_ROBOT + R_PED + 0.02, R_ROBOT)  # just beyond r_robot + r_ped
+    assert not info["collision"]
+    # The rendered frame draws each disc at its own radius.
+    np.testing.assert_allclose(robot.sim.render_arrays()["radius_px"], [15.0, 7.5])
+
+
+def test_robot_radius_in_a_crowd() -> None:
+    env = CrowdNavEnv(scene="corridor", n_background=30, max_steps=40, radius_m=R_ROBOT)
+    contact = R_ROBOT + R_PED
+    wide = 0  # contacts a pedestrian-sized agent would not have had
+    for seed in (1, 2):
+        obs, info = env.reset(seed=seed)
+        # Spawning keeps separation_radii * (r_i + r_j) / 2 = r_robot + r_ped between centres.
+        assert info["min_distance"] >= contact - 1e-5
+        for _ in range(40):
+            obs, _, term, trunc, info = env.step(brake(obs))
+            d = info["min_distance"]
+            if abs(d - contact) > 1e-4:  # away from the touching boundary
+                assert info["collision"] == (d < contact), d
+            wide += int(info["collision"] and d >= 2 * R_PED)
+            if term or trunc:
+                break
+    assert wide > 0
+
+
+def test_robot_keeps_its_own_radius_from_walls() -> None:
+    # The corridor's north wall covers rows y < 30 px; drive the agent into it at full speed.
+    ends = {}
+    for radius_m in (R_ROBOT, None):
+        env = CrowdNavEnv(scene="corridor", n_background=0, max_steps=30, radius_m=radius_m)
+        env.reset(seed=0, options={"positions_px": [[750.0, 150.0]], "goals_px": [[1400.0, 150.0]]})
+        lowest = math.inf
+        for _ in range(15):
+            env.step(np.array([0.0, -5.0], np.float32))
+            p = env.sim.state.position[0, 0]
+            clearance, _, _ = env.sim.walls.lookup(p)
+            lowest = min(lowest, float(clearance) * env.scene.metres_per_pixel)
+        ends[radius_m] = lowest
+    assert ends[R_ROBOT] >= R_ROBOT - 0.02  # its disc, not the pedestrian's, stays out
+    assert ends[R_ROBOT] <= R_ROBOT + 0.05  # and it did reach the wall
+    assert R_PED - 0.02 <= ends[None] <= R_PED + 0.05
+
+
+def test_robot_with_own_radius_passes_env_checker() -> None:
+    env = make(radius_m=0.45, max_speed_mps=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env.unwrapped)
+    env.close()
 
 
 def test_background_policy_options() -> None:
@@ -248,3 +334,37 @@ def test_render_and_reset_options() -> None:
     obs, _ = env.reset(seed=0, options={"positions_px": positions})
     assert np.allclose(env.unwrapped.sim.state.position[0].numpy(), positions)
     env.close()
+
+
+def test_simulator_per_agent_radii() -> None:
+    from nsp_env.env.simulator import CrowdSimulator
+    from nsp_env.scenes import load_scene
+
+    scene = load_scene("corridor")
+    config = CrowdConfig(n_agents=12)
+    radii = 5.0 + 10.0 * torch.rand(2, 12, generator=torch.Generator().manual_seed(0))
+    sim = CrowdSimulator(scene, config, n_envs=2, agent_radius_px=radii)
+    assert sim.radii_px.shape == (2, 12) and not sim.uniform_radius
+    assert sim.radius_px == scene.agent_radius_px  # mixed radii: the crowd's default
+    state = sim.reset(seed=0)
+    d = torch.cdist(state.position, state.position)
+    need = radii[:, :, None] + radii[:, None, :]  # separation_radii (2) * (r_i + r_j) / 2
+    off = ~torch.eye(12, dtype=torch.bool)
+    assert bool((d[:, off] >= need[:, off] - 1e-3).all())
+    outcome = sim.step()
+    contacts = outcome.contacts
+    pairs_d = d.new_tensor(
+        [
+            float(torch.linalg.vector_norm(sim.state.position[b, i] - sim.state.position[b, j]))
+            for b, i, j in contacts.tolist()
+        ]
+    )
+    assert bool((pairs_d < need[contacts[:, 0], contacts[:, 1], contacts[:, 2]]).all())
+    # Uniform radii (a scalar or an equal [N]) behave like the scalar.
+    assert CrowdSimulator(scene, config, agent_radius_px=np.full(12, 9.0)).radius_px == 9.0
+    assert CrowdSimulator(scene, config, agent_radius_px=9.0).uniform_radius
+    assert CrowdSimulator(scene, config).radii_px.unique().tolist() == [scene.agent_radius_px]
+    with pytest.raises(ValueError, match="agent_radius_px"):
+        CrowdSimulator(scene, config, agent_radius_px=np.ones(5))
+    with pytest.raises(ValueError, match="agent_radius_px"):
+        CrowdSimulator(scene, config, agent_radius_px=-1.0)

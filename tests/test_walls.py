@@ -195,3 +195,28 @@ def test_exact_contact_is_stable() -> None:
     new_pos, new_vel = _project(wall, pos, vel)
     torch.testing.assert_close(new_pos, pos, atol=1e-4, rtol=0)
     torch.testing.assert_close(new_vel, vel, atol=1e-4, rtol=0)
+
+
+def test_per_agent_radius() -> None:
+    # Each disc keeps its own radius from the wall; [N], [B, N] and 0-d tensors all broadcast.
+    wall = WallConstraint(wall_map("east"))  # boundary at x = 150
+    radii = torch.tensor([4.0, 7.5, 15.0])
+    pos = torch.tensor([[[148.0, 50.0], [148.0, 100.0], [148.0, 150.0]]]).expand(2, 3, 2)
+    vel = torch.tensor([5.0, 1.0]).expand(2, 3, 2)
+    alive = torch.ones(2, 3, dtype=torch.bool)
+    for radius in (radii, radii.expand(2, 3)):
+        new_pos, new_vel = wall.project(pos, vel, radius, alive)
+        expected = (150.0 - radius).expand(2, 3)
+        torch.testing.assert_close(new_pos[..., 0], expected, atol=1e-3, rtol=0)
+        slid = torch.tensor([0.0, 1.0]).expand(2, 3, 2)  # inward part dropped
+        torch.testing.assert_close(new_vel, slid, atol=1e-5, rtol=0)
+    # Per environment: env 1's discs are larger; a disc already clear of its radius stays put.
+    per_env = torch.tensor([[1.0, 1.0, 1.0], [10.0, 10.0, 10.0]])
+    clear = torch.tensor([[[145.0, 100.0]]]).expand(2, 1, 2)
+    new_pos, _ = wall.project(clear, vel[:, :1], per_env[:, :1], alive[:, :1])
+    assert torch.equal(new_pos[0], clear[0])
+    torch.testing.assert_close(new_pos[1, 0, 0], torch.tensor(140.0), atol=1e-3, rtol=0)
+    # A 0-d tensor is the scalar.
+    a = wall.project(pos, vel, torch.tensor(R), alive)
+    b = wall.project(pos, vel, R, alive)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])

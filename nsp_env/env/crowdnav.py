@@ -25,17 +25,21 @@ Action
 Reward
     the multi-agent env's, for slot 0: progress towards the goal (per metre) + collision penalty
     (per step in contact) + goal bonus (`RewardConfig`).
+Radius
+    ``radius_m`` gives the controlled agent its own disc radius (a robot's footprint): it is in
+    contact with background agent j when their centres are closer than ``radius_m + r_j``, and
+    solid walls keep it ``radius_m`` away from obstacles.
 Episode end
     ``terminated`` on reaching the goal (within ``goal_radius_m``), or on a collision when
     ``terminate_on_collision=True``; ``truncated`` after ``max_steps`` steps of 0.4 s.
 Info (every step)
     ``collision`` (bool, in contact after this step), ``collision_count`` (steps in contact so
     far), ``min_distance`` (m, centre to centre, to the nearest other agent after this step;
-    inf if none) and ``episode_min_distance``, ``forces`` (F_goal, F_col, F_env that the crowd
-    model computes for the controlled agent this step, m/s^2 - diagnostics: the applied
-    acceleration is the action, ``info["acceleration"]``), ``arrived``, ``action_clipped``,
-    ``speed_limited``, ``elapsed`` (s); on the last step ``is_success``; on arrival
-    ``time_to_goal`` (s).
+    inf if none; contact when below ``radius_m + crowd_radius_m``) and
+    ``episode_min_distance``, ``forces`` (F_goal, F_col, F_env that the crowd model computes
+    for the controlled agent this step, m/s^2 - diagnostics: the applied acceleration is the
+    action, ``info["acceleration"]``), ``arrived``, ``action_clipped``, ``speed_limited``,
+    ``elapsed`` (s); on the last step ``is_success``; on arrival ``time_to_goal`` (s).
 Processes
     built inside a worker process (``gymnasium.vector.AsyncVectorEnv``, SB3's
     ``SubprocVecEnv``), the env sets torch to one intra-op thread: torch's OpenMP pool is not
@@ -129,8 +133,12 @@ class CrowdNavEnv(gymnasium.Env):
             walk on to a new goal; the controlled agent's episode ends on arrival either way).
         max_steps: step limit (overrides ``config.max_steps``).
         terminate_on_collision: end the episode (``terminated``) at the first contact.
-        radius_m: the controlled agent's disc radius, m; None = the crowd's. Other values need
-            per-agent radii in `CrowdSimulator` (not yet supported: raises NotImplementedError).
+        radius_m: the controlled agent's disc radius, m (a robot's footprint); None = the
+            crowd's (``config.agent_radius_m``, else the scene's). It is slot 0's radius in the
+            simulator: a contact with agent j is ``distance < radius_m + r_j``, solid walls keep
+            its centre ``radius_m`` from obstacles, and spawning keeps it
+            ``separation_radii * (radius_m + r_j) / 2`` from the others. The background keeps
+            the crowd's radius (``crowd_radius_m``); the forces do not use radii.
         max_speed_mps: the controlled agent's speed limit, m/s; None = the crowd's desired-speed
             cap ``config.max_desired_speed_mps`` (2.5 m/s; no limit if that is None too);
             ``math.inf`` = no limit.
@@ -184,28 +192,32 @@ class CrowdNavEnv(gymnasium.Env):
             if config.agent_radius_m is None
             else config.agent_radius_m
         )
-        if radius_m is not None and not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
-            raise NotImplementedError(
-                f"radius_m={radius_m} differs from the crowd's radius {crowd_radius_m:.3f} m: a "
-                "controlled agent with its own radius needs per-agent radii in CrowdSimulator "
-                "(not supported yet); set CrowdConfig.agent_radius_m to change everyone's radius"
-            )
+        radii_px = None  # everyone has the crowd's radius
+        if radius_m is not None:
+            radius_m = float(radius_m)
+            if not (math.isfinite(radius_m) and radius_m > 0):
+                raise ValueError(f"radius_m must be a positive number, got {radius_m}")
+            if not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
+                radii_px = torch.full((config.n_agents,), crowd_radius_m / mpp, dtype=torch.float64)
+                radii_px[CONTROLLED] = radius_m / mpp
         if max_speed_mps is None:
             max_speed_mps = config.max_desired_speed_mps
         if max_speed_mps is not None and not max_speed_mps > 0:
             raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
         self.config = config
         self.terminate_on_collision = bool(terminate_on_collision)
-        self.radius_m = crowd_radius_m
+        self.radius_m = crowd_radius_m if radii_px is None else radius_m
+        self.crowd_radius_m = crowd_radius_m
         self.max_speed_mps = (
             None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
         )
         if background_policy is None:
             background_policy = default_background_policy()
         self.background_policy = background_policy
-        self.sim = CrowdSimulator(
-            self.scene, config, n_envs=1, **_crowd_arguments(background_policy, self.scene, config)
-        )
+        crowd_arguments = _crowd_arguments(background_policy, self.scene, config)
+        if radii_px is not None:
+            crowd_arguments["agent_radius_px"] = radii_px
+        self.sim = CrowdSimulator(self.scene, config, n_envs=1, **crowd_arguments)
         self.render_mode = render_mode
         n = config.n_agents
         self._controlled = torch.zeros(1, n, dtype=torch.bool)

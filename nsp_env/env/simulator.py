@@ -75,6 +75,20 @@ class CrowdSimulator:
             episode and asked for ``act(sim, background)`` every step. A policy with an
             ``alpha(sim)`` method (NSP's CVAE) adds that stochastic position term to its agents.
             None: the background follows ``crowd_model``'s forces (the default behaviour).
+        agent_radius_px: disc radii, px: a scalar, ``[N]`` (per slot, shared by all
+            environments) or ``[B, N]``; None: everyone has the crowd's radius
+            (``CrowdConfig.agent_radius_m``, else the scene's ``agent_radius_px``). The radii
+            are used for contacts (r_i + r_j), solid walls (each disc keeps its own radius
+            from obstacles), spawn separation and rendering; the forces do not use them.
+
+    Attributes:
+        radii_px: ``[B, N]`` float32 tensor, every agent's disc radius, px.
+        radius_px: a float: the common radius when all are equal, else the crowd's default
+            radius (the scene's / ``CrowdConfig.agent_radius_m``); code that must handle
+            mixed radii reads ``radii_px``.
+        uniform_radius: all agents have the same radius.
+        crowd_radius_px: the crowd's default radius (``CrowdConfig.agent_radius_m``, else the
+            scene's), px, whatever ``agent_radius_px`` says.
     """
 
     def __init__(
@@ -86,6 +100,7 @@ class CrowdSimulator:
         force_config: ForceConfig | None = None,
         device: str | torch.device = "cpu",
         background_policy: Policy | None = None,
+        agent_radius_px: float | Tensor | np.ndarray | None = None,
     ):
         self.scene = scene
         self.config = config or CrowdConfig()
@@ -125,14 +140,16 @@ class CrowdSimulator:
                 )
             crowd_model = source
         self.crowd_model = crowd_model or SOCIAL_FORCE_PRESETS["sf25"]
-        self.radius_px = (
+        self.crowd_radius_px = float(
             scene.agent_radius_px
             if self.config.agent_radius_m is None
             else self.config.agent_radius_m / mpp
         )
+        self._set_radii(agent_radius_px)
         self.goal_radius_px = self.config.goal_radius_m / mpp
         self.field = ObstacleField.from_scene(scene, self.device)
-        self.spawner = SpawnSampler(scene, self.device, clearance_px=self.radius_px)
+        # Goal line-of-sight clearance: the crowd's radius (a preference, not a constraint).
+        self.spawner = SpawnSampler(scene, self.device, clearance_px=self.crowd_radius_px)
         self.walls = (
             WallConstraint(scene.obstacle_mask, self.device)
             if self.config.walls == "solid"
@@ -146,7 +163,10 @@ class CrowdSimulator:
         )
         self.contact_mode = ContactMode(self.config.contact_mode)
         self.contacts = ContactDetector(
-            self.n_envs, self.n_agents, self.radius_px, self.contact_mode
+            self.n_envs,
+            self.n_agents,
+            self.radius_px if self.uniform_radius else self._radii64,
+            self.contact_mode,
         )
         self.ledger = ContactLedger(self.n_envs, self.n_agents)
         self.generator = torch.Generator(self.device)
@@ -155,6 +175,35 @@ class CrowdSimulator:
         self.step_count = 0
         self.last_forces: Forces | None = None
         self._last_colliding: Tensor | None = None
+
+    def _set_radii(self, radius_px: float | Tensor | np.ndarray | None) -> None:
+        """Validate ``agent_radius_px`` and set ``radii_px``, ``radius_px``, ``uniform_radius``."""
+        b, n = self.n_envs, self.n_agents
+        if radius_px is None:
+            radius_px = self.crowd_radius_px
+        if isinstance(radius_px, Tensor):
+            r = radius_px.detach().to("cpu", torch.float64)
+        else:
+            try:
+                r = torch.from_numpy(np.array(radius_px, dtype=np.float64))
+            except (TypeError, ValueError):
+                raise TypeError(
+                    f"agent_radius_px must be a number or an array of numbers, got {radius_px!r}"
+                ) from None
+        if r.dim() == 0 or r.shape == (n,) or r.shape == (b, n):
+            r = r.broadcast_to(b, n).contiguous()
+        else:
+            raise ValueError(
+                f"agent_radius_px must be a scalar, [N] = [{n}] or [B, N] = [{b}, {n}], "
+                f"got {list(r.shape)}"
+            )
+        if not (bool(torch.isfinite(r).all()) and bool((r > 0).all())):
+            raise ValueError("agent_radius_px must be finite and > 0")
+        self._radii64 = r  # float64 CPU, for the contact detector's exact test
+        self.radii_px = r.to(self.device, torch.float32)
+        first = float(r.reshape(-1)[0]) if r.numel() else self.crowd_radius_px
+        self.uniform_radius = bool((r == first).all())
+        self.radius_px = first if self.uniform_radius else self.crowd_radius_px
 
     # -- properties ------------------------------------------------------------------------
     @property
@@ -166,6 +215,10 @@ class CrowdSimulator:
     def max_acceleration_px(self) -> float:
         """Action bound, px/s^2."""
         return self.config.max_acceleration_mps2 / self.metres_per_pixel
+
+    @property
+    def _wall_radius(self) -> float | Tensor:
+        return self.radius_px if self.uniform_radius else self.radii_px
 
     def _require_state(self) -> CrowdState:
         if self.state is None:
@@ -199,7 +252,10 @@ class CrowdSimulator:
         spawn = self.config.spawn
         position = self._given(positions_px, "positions_px")
         if position is None:
-            position = self.spawner.positions(b, n, spawn.separation_radii * self.radius_px, g)
+            separation = spawn.separation_radii * (
+                self.radius_px if self.uniform_radius else self.radii_px
+            )
+            position = self.spawner.positions(b, n, separation, g)
         goal = self._given(goals_px, "goals_px")
         if goal is None:
             goal = self.spawner.goals(
@@ -297,7 +353,7 @@ class CrowdSimulator:
             position, velocity = new.position, new.velocity
             for _ in range(2):
                 position, velocity = self.walls.project(
-                    position, velocity, self.radius_px, new.alive
+                    position, velocity, self._wall_radius, new.alive
                 )
             new = new.replace(position=position, velocity=velocity)
         if self.contact_mode is ContactMode.RESOLVE:
@@ -400,7 +456,7 @@ class CrowdSimulator:
             "velocity": s.velocity[env_index].numpy(),
             "goal": s.goal[env_index].numpy(),
             "alive": s.alive[env_index].numpy(),
-            "radius_px": self.radius_px,
+            "radius_px": self.radii_px[env_index].cpu().numpy(),
             "colliding": self.ledger_step_colliding(env_index),
         }
         if self.last_forces is not None:

@@ -76,11 +76,27 @@ class SpawnSampler:
         self,
         n_envs: int,
         n_agents: int,
-        separation_px: float,
+        separation_px: float | Tensor,
         generator: torch.Generator,
         max_rounds: int = 200,
     ) -> Tensor:
-        """``[B, N, 2]`` start positions in the spawn region, >= ``separation_px`` apart."""
+        """``[B, N, 2]`` start positions in the spawn region, spread apart.
+
+        ``separation_px`` is a scalar (every pair at least that far apart) or a per-agent
+        ``[N]`` / ``[B, N]`` tensor s: agents i and j end at least ``(s_i + s_j) / 2`` apart
+        (the simulator passes ``SpawnConfig.separation_radii`` times each agent's radius, so
+        a pair keeps ``separation_radii * (r_i + r_j) / 2``). A uniform tensor is the scalar.
+        """
+        pair_sep: Tensor | None = None
+        if isinstance(separation_px, Tensor) and separation_px.dim() > 0:
+            sep = separation_px.to(self.spawn_cells.device, torch.float32)
+            sep = sep.broadcast_to(n_envs, n_agents)
+            if bool((sep == sep.reshape(-1)[0]).all()):
+                separation_px = float(sep.reshape(-1)[0])  # uniform: the scalar (fast) path
+            else:
+                pair_sep = sep
+                separation_px = float(sep.max())  # the largest pair threshold
+        separation_px = float(separation_px)
         position = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
         alive = torch.ones(n_envs, n_agents, dtype=torch.bool, device=position.device)
         still = torch.zeros_like(position)
@@ -88,14 +104,18 @@ class SpawnSampler:
             pairs = find_neighbours(position, still, alive, separation_px, math.pi, n_agents)
             # Of two agents too close, the one with the larger index is drawn again.
             later = pairs.agent > pairs.other
+            if pair_sep is not None:
+                need = 0.5 * (pair_sep[pairs.env, pairs.agent] + pair_sep[pairs.env, pairs.other])
+                later &= pairs.distance < need
             redo = torch.zeros_like(alive)
             redo[pairs.env[later], pairs.agent[later]] = True
             if not bool(redo.any()):
                 return position
             fresh = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
             position = torch.where(redo.unsqueeze(-1), fresh, position)
+        what = f"{separation_px:.1f} px" if pair_sep is None else "their separations"
         raise SpawnError(
-            f"could not place {n_agents} agents {separation_px:.1f} px apart in the spawn "
+            f"could not place {n_agents} agents {what} apart in the spawn "
             f"region of scene {self.scene.name!r} after {max_rounds} rounds; use fewer agents, "
             "a smaller "
             "SpawnConfig.separation_radii, or a scene with a larger spawn region"

@@ -84,21 +84,41 @@ class WallConstraint:
         return self.sdf[row * self.width + col]
 
     def project(
-        self, position: Tensor, velocity: Tensor, radius_px: float, alive: Tensor
+        self,
+        position: Tensor,
+        velocity: Tensor,
+        radius_px: float | Tensor,
+        alive: Tensor,
     ) -> tuple[Tensor, Tensor]:
-        """Push discs that overlap obstacles out along the normal; drop inward velocity."""
+        """Push discs that overlap obstacles out along the normal; drop inward velocity.
+
+        Args:
+            position: ``[B, N, 2]`` disc centres, px.
+            velocity: ``[B, N, 2]`` velocities, px/s.
+            radius_px: disc radius, px: a scalar, or a per-agent tensor broadcastable to
+                ``[B, N]`` (``[N]`` or ``[B, N]``); each disc is kept its own radius away.
+            alive: ``[B, N]`` bool; dead agents are not moved.
+        """
         if not self.has_obstacles:
             return position, velocity
         shape = position.shape
         flat_p, flat_v = position.reshape(-1, 2), velocity.reshape(-1, 2)
+        per_agent = isinstance(radius_px, Tensor) and radius_px.dim() > 0
+        if per_agent:
+            radius = radius_px.to(flat_p.device, flat_p.dtype).broadcast_to(shape[:-1])
+            radius = radius.reshape(-1)
+        else:
+            radius = float(radius_px)
         # Cheap pre-filter: only discs within reach of an obstacle need the bilinear lookup.
-        near = (self._nearest_sdf(flat_p.detach()) < radius_px + 1.5) & alive.reshape(-1)
+        near = (self._nearest_sdf(flat_p.detach()) < radius + 1.5) & alive.reshape(-1)
         rows = near.nonzero(as_tuple=True)[0]
         if rows.numel() == 0:
             return position, velocity
+        if per_agent:
+            radius = radius[rows]
         p, v = flat_p[rows], flat_v[rows]
         sdf, normal, inside = self.lookup(p.detach())
-        depth = (radius_px - sdf).clamp_min(0.0)
+        depth = (radius - sdf).clamp_min(0.0)
         active = (depth > 0) & inside
         if not bool(active.any()):
             return position, velocity
