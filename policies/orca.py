@@ -146,6 +146,10 @@ class ORCAPolicy:
                 rvo.process_obstacles()
             for i in range(sim.n_agents):
                 rvo.add_agent(self._parking(sim, i))
+            if self.radius_m is None and not sim.uniform_radius:
+                # Per-agent discs (e.g. a robot among pedestrians): RVO2 keeps one radius each.
+                for i, r in enumerate(sim.radii_px[len(self._sims)].tolist()):
+                    rvo.set_agent_radius(i, float(r))
             self._sims.append(rvo)
         self._shape = (sim.n_envs, sim.n_agents)
 
