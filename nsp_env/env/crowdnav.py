@@ -234,7 +234,7 @@ class CrowdNavEnv(gymnasium.Env):
             "metres_per_pixel": mpp,
             "scene": self.scene.name,
         }
-        self._viewer = None
+        self._output = None
         self._done = True
         self._collision_count = 0
         self._episode_min_distance = math.inf
@@ -424,17 +424,16 @@ class CrowdNavEnv(gymnasium.Env):
             **self.sim.render_arrays(learned=self._controlled[0]),
             text=f"{self.scene.name}  t = {t:5.1f} s  collisions: {self._collision_count}",
         )
-        if self.render_mode == "rgb_array":
-            return frame
-        if self._viewer is None:
-            from nsp_env.render import HumanViewer
+        if self._output is None:
+            from nsp_env.render import FrameOutput
 
-            self._viewer = HumanViewer(title=f"nsp-env CrowdNav: {self.scene.name}")
-        self._viewer.show(frame)
-        return None
+            self._output = FrameOutput(
+                self.render_mode, title=f"nsp-env CrowdNav: {self.scene.name}"
+            )
+        return self._output(frame)
 
     def close(self) -> None:
         """Release the viewer window, if any."""
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
+        if self._output is not None:
+            self._output.close()
+            self._output = None

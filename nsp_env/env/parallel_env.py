@@ -147,7 +147,7 @@ class CrowdEnv(ParallelEnv):
             "metres_per_pixel": self.scene.metres_per_pixel,
             "scene": self.scene.name,
         }
-        self._viewer = None
+        self._output = None
         self._last_outcome = None
 
     # -- spaces ----------------------------------------------------------------------------
@@ -306,17 +306,14 @@ class CrowdEnv(ParallelEnv):
         from nsp_env.render import render_frame
 
         frame = render_frame(self.scene, **self.sim.render_arrays(learned=self._controlled[0]))
-        if self.render_mode == "rgb_array":
-            return frame
-        if self._viewer is None:
-            from nsp_env.render import HumanViewer
+        if self._output is None:
+            from nsp_env.render import FrameOutput
 
-            self._viewer = HumanViewer(title=f"nsp-env: {self.scene.name}")
-        self._viewer.show(frame)
-        return None
+            self._output = FrameOutput(self.render_mode, title=f"nsp-env: {self.scene.name}")
+        return self._output(frame)
 
     def close(self) -> None:
         """Release the viewer window, if any."""
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
+        if self._output is not None:
+            self._output.close()
+            self._output = None

@@ -2,7 +2,7 @@
 
 from nsp_env.render.draw import FORCE_COLOURS, agent_colours, render_frame
 from nsp_env.render.video import DEFAULT_FPS, VideoWriterError, save_image, write_video
-from nsp_env.render.viewer import HumanViewer
+from nsp_env.render.viewer import FrameOutput, HumanViewer
 
 
 def __getattr__(name: str):
@@ -17,6 +17,7 @@ def __getattr__(name: str):
 __all__ = [
     "DEFAULT_FPS",
     "FORCE_COLOURS",
+    "FrameOutput",
     "HumanViewer",
     "VideoWriterError",
     "agent_colours",

@@ -116,3 +116,30 @@ class HumanViewer:
             fig, self._fig, self._image = self._fig, None, None
             plt.close(fig)
         self._user_closed = False
+
+
+class FrameOutput:
+    """Where an env's rendered frames go: returned ("rgb_array") or shown ("human").
+
+    The window is opened on the first frame, so constructing an env never needs a display.
+    """
+
+    def __init__(self, render_mode: str, title: str) -> None:
+        self.render_mode = render_mode
+        self.title = title
+        self._viewer: HumanViewer | None = None
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray | None:
+        """The frame for "rgb_array"; None after showing it for "human"."""
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            self._viewer = HumanViewer(title=self.title)
+        self._viewer.show(frame)
+        return None
+
+    def close(self) -> None:
+        """Release the window, if any."""
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None

@@ -12,7 +12,6 @@ size). Selection: the lowest validation loss, on held-out training videos.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -26,6 +25,7 @@ from nsp_env.models.checkpoint import atomic_write, load_nsp, save_nsp
 from nsp_env.models.cvae import AlphaCVAE
 from nsp_env.models.networks import NSPModel
 from nsp_env.models.window_rollout import rollout_windows
+from nsp_env.training.trainer import append_csv_row
 
 
 @torch.no_grad()
@@ -111,12 +111,7 @@ def train_cvae(
             "wall_s": round(time.perf_counter() - started, 1),
         }
         print(json.dumps(row))
-        new_log = not log_path.exists()
-        with open(log_path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(row))
-            if new_log:
-                writer.writeheader()
-            writer.writerow(row)
+        append_csv_row(log_path, row)
         if val_loss < best["val_loss"]:
             best = {"val_loss": val_loss, "epoch": epoch}
             save_nsp(best_path, model, cvae, card={**card, "stage": "cvae", "cvae": best})

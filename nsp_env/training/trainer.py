@@ -56,6 +56,16 @@ class StageConfig:
     k_env_lr: float = 0.5
 
 
+def append_csv_row(path: Path, row: dict) -> None:
+    """Append one row to a CSV log, writing the header first for a new file."""
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
 def window_batches(
     batch: WindowBatch, max_agents: int, generator: torch.Generator
 ) -> Iterator[WindowBatch]:
@@ -172,12 +182,7 @@ def train_stage(
             "wall_s": round(time.perf_counter() - started, 1),
         }
         print(json.dumps(row))
-        write_header = not log_path.exists()
-        with open(log_path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(row))
-            if write_header:
-                writer.writeheader()
-            writer.writerow(row)
+        append_csv_row(log_path, row)
         if val_ade < best["val_ade"]:
             best = {"val_ade": val_ade, "val_fde": val_fde, "epoch": epoch}
             save_nsp(best_path, model, card={**(card or {}), "stage": config.stage, **best})
