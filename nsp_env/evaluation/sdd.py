@@ -21,6 +21,7 @@ from nsp_env.models.window_rollout import FixedTheta, Forces, rollout_windows
 
 #: Paper numbers (spec 9), SDD, px: ADE / FDE.
 PAPER_SDD = {
+    "ground truth": None,
     "constant velocity": None,
     "straight line to goal": None,
     "social force k=25 (hand-tuned)": (8.32, 10.97),
@@ -93,7 +94,7 @@ def evaluate_sdd(
     goals = goal_samples(batch, goal_source)
     label = "Y-net 20" if goal_source == "ynet" else "GT"
     obs = batch.positions[:, :8]
-    rows = []
+    rows = [_score("ground truth", "-", batch.positions[None, :, 8:], batch)]
 
     cv = obs[:, -1:] + (obs[:, -1:] - obs[:, -2:-1]) * torch.arange(1, 13).view(1, 12, 1)
     rows.append(_score("constant velocity", "none", cv[None], batch))

@@ -80,8 +80,8 @@ def export_checkpoint(
     )
     (out_dir / f"{name}.md").write_text(
         f"# Model card: `{name}`\n\nNSP-SFM (Goal-Network, Collision-Network, k_env = "
-        f"{float(model.k_env):.2f}, CVAE: {cvae is not None}) trained by this project's own "
-        "code.\n\n"
+        f"{float(model.k_env.detach()):.2f}, CVAE: {cvae is not None}) trained by this "
+        "project's own code.\n\n"
         f"```json\n{json.dumps({k: v for k, v in card.items() if k != 'test'}, indent=2)}\n```\n\n"
         f"{table}\n"
     )
