@@ -56,9 +56,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _run_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from nsp_env.crowd_models import make_crowd_model
+    from nsp_env.crowd_models import default_crowd_model, make_crowd_model
     from nsp_env.env import CrowdConfig, CrowdSimulator
-    from nsp_env.models.registry import shipped_checkpoints
     from nsp_env.render.record import record_rollout
     from nsp_env.rollout import run_rollout
     from nsp_env.scenes import load_scene
@@ -66,7 +65,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     config = CrowdConfig(n_agents=args.agents, max_steps=args.steps, contact_mode=args.contact_mode)
     if args.model is None:
-        args.model = "nsp" if "sdd" in shipped_checkpoints() else "sf25"
+        args.model = default_crowd_model()
     crowd_model, force_config = make_crowd_model(args.model, scene, config)
     sim = CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
 
@@ -331,9 +330,9 @@ def _add_density(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_density(args: argparse.Namespace) -> int:
+    from nsp_env.crowd_models import default_crowd_model
     from nsp_env.experiments.density import format_density_table, run_density, summarise
     from nsp_env.experiments.plots import plot_density
-    from nsp_env.models.registry import shipped_checkpoints
 
     if args.scene:
         scenes = {s: args.agents or [50, 100, 200] for s in args.scene}
@@ -342,7 +341,7 @@ def _run_density(args: argparse.Namespace) -> int:
             "sdd/coupa_0": args.agents or [50, 74, 100, 150, 200],
             "eth_ucy/zara2": args.agents or [32],
         }
-    models = args.model or (["nsp"] if "sdd" in shipped_checkpoints() else ["sf25"])
+    models = args.model or [default_crowd_model()]
     results = run_density(
         scenes,
         models,

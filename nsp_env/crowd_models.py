@@ -18,6 +18,13 @@ from nsp_env.scenes.scene import Scene
 CROWD_MODELS = ("sf25", "sf50", "nsp")
 
 
+def default_crowd_model() -> str:
+    """``"nsp"`` when the SDD NSP checkpoint is shipped, else ``"sf25"``."""
+    from nsp_env.models.registry import shipped_checkpoints
+
+    return "nsp" if "sdd" in shipped_checkpoints() else "sf25"
+
+
 def make_crowd_model(
     name: str, scene: Scene, config: CrowdConfig
 ) -> tuple[ParameterSource, ForceConfig]:

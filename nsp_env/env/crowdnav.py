@@ -62,6 +62,7 @@ import gymnasium
 import numpy as np
 import torch
 
+from nsp_env.crowd_models import default_crowd_model
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.observation import build_observations
 from nsp_env.env.parallel_env import ActionError
@@ -75,9 +76,7 @@ CONTROLLED = 0  #: the controlled agent's slot
 
 def default_background_policy() -> str:
     """``"nsp"`` when the SDD NSP checkpoint is shipped, else ``"sf25"`` (as ``nsp-env demo``)."""
-    from nsp_env.models.registry import shipped_checkpoints
-
-    return "nsp" if "sdd" in shipped_checkpoints() else "sf25"
+    return default_crowd_model()
 
 
 def _simulator_accepts(name: str) -> bool:

@@ -88,7 +88,8 @@ class CrowdEnv(ParallelEnv):
             by ``background_policy`` (else by ``crowd_model``'s forces). They never appear in
             the agent dicts but are real neighbours and colliders of everyone.
         config: episode configuration; defaults to `CrowdConfig` with ``n_agents``.
-        crowd_model: source of tau, k_nj, k_env (the hand-tuned social force when None).
+        crowd_model: source of tau, k_nj, k_env; when None (and no ``background_policy``), the
+            shipped NSP checkpoint, or the hand-tuned social force if none is shipped.
         render_mode: None, "rgb_array" or "human".
         data_root: dataset folder for dataset scenes (else NSP_DATA / ../shared/data).
         background_policy: a `policies.base.Policy` for the background agents, e.g.
@@ -124,11 +125,18 @@ class CrowdEnv(ParallelEnv):
                 f"got {render_mode!r}"
             )
         self.scene = load_scene(scene, root=data_root)
+        force_config = None
+        if crowd_model is None and background_policy is None:
+            # The default crowd: NSP when its checkpoint is shipped, else the social force.
+            from nsp_env.crowd_models import default_crowd_model, make_crowd_model
+
+            crowd_model, force_config = make_crowd_model(default_crowd_model(), self.scene, config)
         self.sim = CrowdSimulator(
             self.scene,
             config,
             n_envs=1,
             crowd_model=crowd_model,
+            force_config=force_config,
             background_policy=background_policy,
         )
         self.config = config
