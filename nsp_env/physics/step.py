@@ -72,12 +72,16 @@ def compute_forces(
         config.lambda_weak,
         config.min_env_distance,
     )
-    zero = torch.zeros((), dtype=f_goal.dtype, device=f_goal.device)
-    forces = Forces(
-        goal=torch.where(alive, f_goal, zero),
-        pedestrian=torch.where(alive, f_col, zero),
-        environment=torch.where(alive, f_env, zero),
-    )
+    if bool(state.alive.all()):
+        # Common case: nothing to mask (saves three full-size selects per step).
+        forces = Forces(goal=f_goal, pedestrian=f_col, environment=f_env)
+    else:
+        zero = torch.zeros((), dtype=f_goal.dtype, device=f_goal.device)
+        forces = Forces(
+            goal=torch.where(alive, f_goal, zero),
+            pedestrian=torch.where(alive, f_col, zero),
+            environment=torch.where(alive, f_env, zero),
+        )
     return forces, pairs, theta
 
 
@@ -115,10 +119,11 @@ def step(
     if alpha is not None:
         position, velocity = apply_position_noise(state.position, position, alpha, config.dt)
     # Dead slots keep their last state; they neither move nor act on anyone.
-    alive = state.alive.unsqueeze(-1)
+    if not bool(state.alive.all()):
+        alive = state.alive.unsqueeze(-1)
+        position = torch.where(alive, position, state.position)
+        velocity = torch.where(alive, velocity, torch.zeros_like(velocity))
     new_state = state.replace(
-        position=torch.where(alive, position, state.position),
-        velocity=torch.where(alive, velocity, torch.zeros_like(velocity)),
-        time_left=state.time_left - config.dt,
+        position=position, velocity=velocity, time_left=state.time_left - config.dt
     )
     return StepResult(new_state, forces, pairs, theta, acceleration)
