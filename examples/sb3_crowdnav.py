@@ -90,36 +90,9 @@ class LearningCurve:
         return _Callback()
 
     def plot(self, path: Path, title: str) -> None:
-        import matplotlib
+        from nsp_env.experiments.plots import plot_learning_curve
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
-        if self.rows:
-            t, ret, success, collided = (np.asarray(c) for c in zip(*self.rows, strict=True))
-            w = max(1, min(50, len(t) // 10))
-            kernel = np.ones(w) / w
-
-            def smooth(x: np.ndarray) -> np.ndarray:
-                return np.convolve(x, kernel, mode="valid") if len(x) >= w else x
-
-            ts = t[w - 1 :] if len(t) >= w else t
-            ax1.plot(t, ret, ".", alpha=0.25, color="tab:blue", label="episode")
-            ax1.plot(ts, smooth(ret), color="tab:blue", label=f"mean of {w}")
-            ax2.plot(ts, smooth(success), color="tab:green", label="success")
-            ax2.plot(ts, smooth(collided), color="tab:red", label="collided")
-        ax1.set(xlabel="timesteps", ylabel="episode return", title="PPO return")
-        ax2.set(xlabel="timesteps", ylabel=f"rate (running mean of {w if self.rows else 1})")
-        ax2.set(ylim=(-0.05, 1.05), title="success / collision")
-        for ax in (ax1, ax2):
-            ax.grid(alpha=0.3)
-            if self.rows:
-                ax.legend(loc="best", fontsize=8)
-        fig.suptitle(title, fontsize=10)
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        plot_learning_curve(self.rows, path, title)
 
 
 def train(args: argparse.Namespace, curve: LearningCurve):
