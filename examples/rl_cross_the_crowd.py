@@ -30,7 +30,6 @@ Writes ``<out>/learning_curve.png``, ``<out>/results.md``, ``<out>/results.json`
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import time
 from pathlib import Path
@@ -38,16 +37,13 @@ from pathlib import Path
 import numpy as np
 import torch
 from sb3_supersuit import (
-    AgentEpisodes,
     RLCrowd,
-    default_background,
     evaluate,
     make_crowd_env,
     markdown_table,
     ppo_actor,
-    rl_crowd,
     summarise,
-    train_ppo,
+    train_shared_ppo,
 )
 
 
@@ -127,30 +123,9 @@ def crowd_force_actor(name: str, env: RLCrowd):
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
-    torch.set_num_threads(1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    args.background = args.background or default_background()
-    print(f"background crowd model: {args.background}")
-    env_kwargs = {
-        "scene": args.scene,
-        "n_agents": args.n_agents,
-        "learned_agents": args.learned_agents,
-        "background": args.background,
-        "max_steps": args.max_steps,
-    }
-    make_env = functools.partial(rl_crowd, **env_kwargs)
-    start = time.perf_counter()
-
-    episodes = AgentEpisodes()
-    model, venv = train_ppo(make_env, args.timesteps, args.n_copies, args.seed, episodes=episodes)
-    train_s = time.perf_counter() - start
-    model.save(args.out / "ppo_shared.zip")
-    venv.save(str(args.out / "vecnormalize.pkl"))
-    episodes.plot(
-        args.out / "learning_curve.png",
-        f"Cross the crowd: PPO shared by {args.learned_agents} of {args.n_agents} on "
-        f"{args.scene} (background {args.background}), {args.timesteps} timesteps",
-    )
+    run = train_shared_ppo(args, "Cross the crowd: PPO")
+    env_kwargs, make_env, model, venv = run.env_kwargs, run.make_env, run.model, run.venv
+    episodes, start, train_s = run.episodes, run.start, run.train_s
 
     seeds = list(range(args.eval_seed, args.eval_seed + args.eval_episodes))
     slots = list(range(args.learned_agents))

@@ -32,7 +32,7 @@ import json
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium
 import numpy as np
@@ -391,8 +391,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    args = parse_args(argv)
+class SharedPPORun(NamedTuple):
+    """What `train_shared_ppo` produced (the examples evaluate and report from it)."""
+
+    env_kwargs: dict
+    make_env: Callable
+    model: object
+    venv: object
+    episodes: AgentEpisodes
+    start: float
+    train_s: float
+
+
+def train_shared_ppo(args: argparse.Namespace, title: str) -> SharedPPORun:
+    """Train one PPO policy shared by the learned agents from the parsed options; saves the
+    model, the observation normaliser and the learning curve into ``args.out``."""
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     args.background = args.background or default_background()
@@ -413,9 +426,17 @@ def main(argv: list[str] | None = None) -> dict:
     venv.save(str(args.out / "vecnormalize.pkl"))
     episodes.plot(
         args.out / "learning_curve.png",
-        f"SB3 PPO via SuperSuit, shared by {args.learned_agents} of {args.n_agents} on "
+        f"{title}, shared by {args.learned_agents} of {args.n_agents} on "
         f"{args.scene} (background {args.background}), {args.timesteps} timesteps",
     )
+    return SharedPPORun(env_kwargs, make_env, model, venv, episodes, start, train_s)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    run = train_shared_ppo(args, "SB3 PPO via SuperSuit")
+    make_env, model, venv = run.make_env, run.model, run.venv
+    episodes, train_s = run.episodes, run.train_s
     seeds = list(range(args.eval_seed, args.eval_seed + args.eval_episodes))
     actor = ppo_actor(model, venv)
     results = {"PPO (shared)": evaluate(make_env(), lambda: actor, seeds)}
