@@ -33,7 +33,7 @@ from torch import Tensor
 from nsp_env.env.simulator import CrowdSimulator
 from nsp_env.models.crowd_model import NSPCrowdModel
 from nsp_env.models.cvae import AlphaCVAE
-from nsp_env.models.networks import LSTMState, NSPModel
+from nsp_env.models.networks import NSPModel
 from nsp_env.physics.config import ForceConfig
 from nsp_env.physics.neighbours import NeighbourPairs
 from nsp_env.physics.parameters import ForceParameters
@@ -91,20 +91,6 @@ class NSPParameterSource(NSPCrowdModel):
         self._fresh = True  # the last frame is the current state, already fed
         self._synced = state.position
 
-    def _warm_rows(self, history: Tensor) -> tuple[LSTMState, LSTMState, Tensor]:
-        """(goal LSTM state, collision LSTM state, origin) warmed up on ``[A, 8, 2]``."""
-        dt = self.config.dt
-        local = history - history[:, :1]
-        velocity = torch.zeros_like(local)
-        velocity[:, 1:] = (history[:, 1:] - history[:, :-1]) / dt
-        goal_enc, col_enc = self.model.goal.encoder, self.model.collision.encoder
-        g = goal_enc.initial_state(history.shape[0], history)
-        c = col_enc.initial_state(history.shape[0], history)
-        for m in range(1, history.shape[1]):
-            g = goal_enc(local[:, m], velocity[:, m], g)
-            c = col_enc(local[:, m], velocity[:, m], c)
-        return g, c, history[:, 0]
-
     @torch.no_grad()
     def reset_agents(self, state: CrowdState, agents: Tensor) -> None:
         """Restart only the slots in ``agents`` ``[B, N]`` with a straight-line warm-up."""
@@ -118,14 +104,11 @@ class NSPParameterSource(NSPCrowdModel):
         # `parameters` call appends and feeds it, so the history ends one step earlier.
         lag0 = 0 if self._synced is state.position else 1
         history = straight_history(position, velocity, self.config.obs_len, self.config.dt, lag0)
-        g, c, origin = self._warm_rows(history)
+        fresh, origin = self.inference.encoders.warm(history)
         self._history = self._history.index_copy(0, rows, history)
         self.origin = self.origin.index_copy(0, rows, origin)
-        self.goal_state = tuple(
-            s.index_copy(0, rows, n) for s, n in zip(self.goal_state, g, strict=True)
-        )
-        self.col_state = tuple(
-            s.index_copy(0, rows, n) for s, n in zip(self.col_state, c, strict=True)
+        self.encoder_state = tuple(
+            s.index_copy(1, rows, n) for s, n in zip(self.encoder_state, fresh, strict=True)
         )
 
 

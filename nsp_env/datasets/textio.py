@@ -65,7 +65,14 @@ def read_table(
     """
     path = Path(path)
     require_file(path, what)
-    text = path.read_text(encoding="utf-8", errors="replace")
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise DatasetError(
+            f"{what} cannot be read ({exc.strerror or exc})",
+            path,
+            fix="check the file's permissions",
+        ) from None
     for old, new in (replacements or {}).items():
         text = text.replace(old, new)
     if not text.strip():

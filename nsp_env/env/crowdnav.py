@@ -65,7 +65,7 @@ import torch
 from nsp_env.crowd_models import default_crowd_model
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.observation import build_observations
-from nsp_env.env.parallel_env import ActionError
+from nsp_env.env.parallel_env import ActionError, as_action
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
@@ -279,25 +279,19 @@ class CrowdNavEnv(gymnasium.Env):
         return obs[0, CONTROLLED].numpy()
 
     def _validate(self, action: Any) -> tuple[np.ndarray, bool]:
-        try:
-            value = np.asarray(action, dtype=np.float64)
-        except (ValueError, TypeError):
-            raise ActionError(
-                f"action is not numeric ({action!r}); expected a length-2 numeric array "
-                "(acceleration, m/s^2)"
-            ) from None
-        if value.shape != (2,):
-            raise ActionError(
-                f"action has shape {value.shape}; expected shape (2,) (an acceleration in m/s^2)"
-            )
+        value = as_action(action)
         if not np.isfinite(value).all():
-            raise ActionError(f"NaN or infinite action {value.tolist()}")
+            raise ActionError(
+                f"NaN or infinite action {value.tolist()}; actions must be finite "
+                "(check the policy's output, e.g. for a division by zero)"
+            )
         a_max = self.config.max_acceleration_mps2
         clipped = bool((np.abs(value) > a_max).any())
         if clipped and self.config.action_out_of_bounds == "error":
             raise ActionError(
                 f"action {value.tolist()} outside [-{a_max}, {a_max}] m/s^2 "
-                "(CrowdConfig.action_out_of_bounds='error')"
+                "(CrowdConfig.action_out_of_bounds='error'); scale the policy's output into "
+                "env.action_space, or use action_out_of_bounds='clip'"
             )
         return np.clip(value, -a_max, a_max), clipped
 

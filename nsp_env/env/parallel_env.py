@@ -59,6 +59,35 @@ class ActionError(ValueError):
     """An action dict or value is malformed."""
 
 
+_ACTION_FORM = "expected a length-2 real numeric array (acceleration, m/s^2)"
+
+
+def as_action(value: Any, who: str = "action") -> np.ndarray:
+    """``value`` as a float64 ``(2,)`` acceleration, or `ActionError` naming what is wrong.
+
+    Refused (never converted): None, strings (also numeric-looking ones such as ``"1.5"``),
+    object, boolean and complex arrays, and anything not of shape ``(2,)``. Finiteness and bounds
+    are the caller's checks.
+    """
+    if value is None:
+        raise ActionError(f"{who} is None (not numeric); {_ACTION_FORM}")
+    try:
+        raw = np.asarray(value)
+    except (ValueError, TypeError):  # ragged nested sequences
+        raise ActionError(f"{who} is not numeric ({value!r}); {_ACTION_FORM}") from None
+    if raw.dtype.kind not in "iuf":
+        kind = {"c": "complex", "b": "boolean", "U": "string", "S": "bytes", "O": "object"}
+        raise ActionError(
+            f"{who} is not numeric: {kind.get(raw.dtype.kind, str(raw.dtype))} dtype "
+            f"({value!r}); {_ACTION_FORM}"
+        )
+    if raw.shape != (2,):
+        raise ActionError(
+            f"{who} has shape {raw.shape}; expected shape (2,) (an acceleration in m/s^2)"
+        )
+    return raw.astype(np.float64)
+
+
 def _resolve_learned(learned_agents: int | Sequence[int] | None, n_agents: int) -> np.ndarray:
     if learned_agents is None:
         return np.arange(n_agents)
@@ -88,8 +117,10 @@ class CrowdEnv(ParallelEnv):
             by ``background_policy`` (else by ``crowd_model``'s forces). They never appear in
             the agent dicts but are real neighbours and colliders of everyone.
         config: episode configuration; defaults to `CrowdConfig` with ``n_agents``.
-        crowd_model: source of tau, k_nj, k_env; when None (and no ``background_policy``), the
-            shipped NSP checkpoint, or the hand-tuned social force if none is shipped.
+        crowd_model: source of tau, k_nj, k_env, or its name (``"sf25"``, ``"sf50"``,
+            ``"nsp"``, ``"nsp:<checkpoint>"``, see `nsp_env.crowd_models`); when None (and no
+            ``background_policy``), the shipped NSP checkpoint, or the hand-tuned social force
+            if none is shipped.
         render_mode: None, "rgb_array" or "human".
         data_root: dataset folder for dataset scenes (else NSP_DATA / ../shared/data).
         background_policy: a `policies.base.Policy` for the background agents, e.g.
@@ -111,7 +142,7 @@ class CrowdEnv(ParallelEnv):
         n_agents: int | None = None,
         learned_agents: int | Sequence[int] | None = None,
         config: CrowdConfig | None = None,
-        crowd_model: ParameterSource | None = None,
+        crowd_model: ParameterSource | str | None = None,
         render_mode: str | None = None,
         data_root: str | None = None,
         background_policy: Policy | None = None,
@@ -119,6 +150,7 @@ class CrowdEnv(ParallelEnv):
         config = config or CrowdConfig()
         if n_agents is not None:
             config = dataclasses.replace(config, n_agents=int(n_agents))
+        learned = _resolve_learned(learned_agents, config.n_agents)  # fail before any loading
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
@@ -128,9 +160,14 @@ class CrowdEnv(ParallelEnv):
         force_config = None
         if crowd_model is None and background_policy is None:
             # The default crowd: NSP when its checkpoint is shipped, else the social force.
-            from nsp_env.crowd_models import default_crowd_model, make_crowd_model
+            from nsp_env.crowd_models import default_crowd_model
 
-            crowd_model, force_config = make_crowd_model(default_crowd_model(), self.scene, config)
+            crowd_model = default_crowd_model()
+        if isinstance(crowd_model, str):
+            # A crowd model by name ("sf25", "sf50", "nsp", "nsp:<checkpoint>").
+            from nsp_env.crowd_models import make_crowd_model
+
+            crowd_model, force_config = make_crowd_model(crowd_model, self.scene, config)
         self.sim = CrowdSimulator(
             self.scene,
             config,
@@ -141,7 +178,7 @@ class CrowdEnv(ParallelEnv):
         )
         self.config = config
         self.render_mode = render_mode
-        self._learned = _resolve_learned(learned_agents, config.n_agents)
+        self._learned = learned
         self._controlled = torch.zeros(1, config.n_agents, dtype=torch.bool)
         self._controlled[0, torch.from_numpy(self._learned)] = True
         self.possible_agents = [f"ped_{i}" for i in self._learned.tolist()]
@@ -157,6 +194,18 @@ class CrowdEnv(ParallelEnv):
         }
         self._output = None
         self._last_outcome = None
+
+    # -- pickling --------------------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        """Everything but the viewer (a window or video sink), which `render` re-creates.
+
+        With it, ``pickle`` and ``copy.deepcopy`` of a running env continue bit for bit: the
+        simulator's generator, the crowd model's LSTM states and the contact detector
+        (`nsp_env.physics.contacts.ContactDetector.__getstate__`) all travel.
+        """
+        state = self.__dict__.copy()
+        state["_output"] = None
+        return state
 
     # -- spaces ----------------------------------------------------------------------------
     @functools.cache  # noqa: B019 - spaces are constant per env, as in PettingZoo
@@ -232,29 +281,24 @@ class CrowdEnv(ParallelEnv):
         index = np.fromiter((self.agent_name_mapping[a] for a in self.agents), np.int64)
         rows = []
         for agent in self.agents:
-            try:
-                row = np.asarray(actions[agent], dtype=np.float64)
-            except (ValueError, TypeError):
-                raise ActionError(
-                    f"action for {agent} is not numeric ({actions[agent]!r}); expected a "
-                    "length-2 numeric array (acceleration, m/s^2)"
-                ) from None
-            if row.shape != (2,):
-                raise ActionError(
-                    f"action for {agent} has shape {row.shape}; expected shape (2,) "
-                    "(an acceleration in m/s^2)"
-                )
-            rows.append(row)
+            rows.append(as_action(actions[agent], f"action for {agent}"))
         values = np.stack(rows) if rows else np.zeros((0, 2))
         bad = ~np.isfinite(values).all(1)
         if bad.any():
             names = [self.agents[i] for i in np.flatnonzero(bad)[:5]]
-            raise ActionError(f"NaN or infinite actions for agents {names}")
+            raise ActionError(
+                f"NaN or infinite actions for agents {names}; actions must be finite "
+                "(check the policy's output, e.g. for a division by zero)"
+            )
         a_max = self.config.max_acceleration_mps2
         clipped = (np.abs(values) > a_max).any(1)
         if clipped.any() and self.config.action_out_of_bounds == "error":
             names = [self.agents[i] for i in np.flatnonzero(clipped)[:5]]
-            raise ActionError(f"actions outside [-{a_max}, {a_max}] m/s^2 for agents {names}")
+            raise ActionError(
+                f"actions outside [-{a_max}, {a_max}] m/s^2 for agents {names} "
+                "(CrowdConfig.action_out_of_bounds='error'); scale the policy's output into "
+                "env.action_space(agent), or use action_out_of_bounds='clip'"
+            )
         values = np.clip(values, -a_max, a_max) / self.scene.metres_per_pixel
         control = torch.zeros(1, n, 2)
         control[0, torch.from_numpy(index)] = torch.from_numpy(values).to(torch.float32)

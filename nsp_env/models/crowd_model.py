@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from nsp_env.models.fused import NSPInference
 from nsp_env.models.networks import LSTMState, NSPModel
 from nsp_env.physics.neighbours import NeighbourPairs
 from nsp_env.physics.parameters import ForceParameters
@@ -23,30 +24,33 @@ from nsp_env.physics.state import CrowdState
 
 
 class NSPCrowdModel:
-    """A `ParameterSource` backed by a trained `NSPModel` (batched over all agents)."""
+    """A `ParameterSource` backed by a trained `NSPModel` (batched over all agents).
+
+    Inference runs through `NSPInference` (both encoders in one op, blocked decoders); the
+    encoders' state is ``encoder_state`` = (h, c), each ``[2, B * N, H]`` (goal, collision).
+    """
 
     def __init__(self, model: NSPModel, window: int = 12):
         self.model = model.eval()
         self.config = model.config
         self.window = int(window)
+        self.inference = NSPInference(self.model)
         self._history: Tensor | None = None
 
     # -- state -----------------------------------------------------------------------------
+    @property
+    def goal_state(self) -> LSTMState:
+        """(h, c) ``[B * N, H]`` of the Goal-Network encoder (for inspection)."""
+        return self.encoder_state[0][0], self.encoder_state[1][0]
+
+    @property
+    def col_state(self) -> LSTMState:
+        """(h, c) ``[B * N, H]`` of the Collision-Network encoder (for inspection)."""
+        return self.encoder_state[0][1], self.encoder_state[1][1]
+
     def _warm(self, history: Tensor) -> None:
         """Zero the LSTMs and feed frames 1..7 of ``history`` ``[A, 8, 2]`` (absolute px)."""
-        dt = self.config.dt
-        a = history.shape[0]
-        self.origin = history[:, 0]
-        local = history - self.origin[:, None]
-        velocity = torch.zeros_like(local)
-        velocity[:, 1:] = (history[:, 1:] - history[:, :-1]) / dt
-        goal_enc, col_enc = self.model.goal.encoder, self.model.collision.encoder
-        g: LSTMState = goal_enc.initial_state(a, history)
-        c: LSTMState = col_enc.initial_state(a, history)
-        for m in range(1, history.shape[1]):
-            g = goal_enc(local[:, m], velocity[:, m], g)
-            c = col_enc(local[:, m], velocity[:, m], c)
-        self.goal_state, self.col_state = g, c
+        self.encoder_state, self.origin = self.inference.encoders.warm(history)
         self.steps_since_warm = 0
 
     @torch.no_grad()
@@ -80,11 +84,13 @@ class NSPCrowdModel:
                 self._warm(self._history)  # receding window: the last 8 frames, new origin
             else:
                 local = position - self.origin
-                self.goal_state = self.model.goal.encoder(local, velocity, self.goal_state)
-                self.col_state = self.model.collision.encoder(local, velocity, self.col_state)
+                self.encoder_state = self.inference.encoders.step(
+                    local, velocity, self.encoder_state
+                )
+        goal_code, collision_code = self.inference.encoders.codes(self.encoder_state)
         goal = state.goal.reshape(-1, 2) - self.origin
-        tau = self.model.goal.tau(self.goal_state, goal).view(state.n_envs, state.n_agents)
+        tau = self.inference.tau(goal_code, goal).view(state.n_envs, state.n_agents)
         agent, other = pairs.flat_agent_index, pairs.flat_other_index
         neighbour_state = torch.cat([position[other] - self.origin[agent], velocity[other]], -1)
-        k = self.model.collision.k(self.col_state, agent, neighbour_state)
+        k = self.inference.k(collision_code, agent, neighbour_state)
         return ForceParameters(tau=tau, k_pair=k, k_env=self.model.k_env.detach())

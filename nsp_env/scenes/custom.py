@@ -88,10 +88,16 @@ def _positive(data: Mapping[str, Any], key: str, err: _Reporter) -> float:
 
 
 def _read_image(path: Path, flags: int, what: str, err: _Reporter) -> np.ndarray:
+    if path.is_dir():
+        raise err(f"{what} {path} is a folder, not an image file; point it at the PNG file")
     if not path.is_file():
         raise err(f"{what} {path} not found; fix the path (it is relative to the scene file)")
     # imdecode of the raw bytes: works for non-ASCII paths and does not print cv2 warnings.
-    image = cv2.imdecode(np.fromfile(path, dtype=np.uint8), flags)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:
+        raise err(f"{what} {path} cannot be read ({exc}); check the file's permissions") from None
+    image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
         raise err(f"{what} {path} is not a readable image; save it as a PNG")
     return image
@@ -215,11 +221,19 @@ def load_custom_scene(path: str | os.PathLike) -> Scene:
     """Load a user-drawn scene from its YAML description (see the module docstring)."""
     path = Path(path).expanduser()
     err = _Reporter(path)
+    if path.is_dir():
+        raise err("is a folder, not a scene file; give the path to the scene's .yaml file")
     if not path.is_file():
         raise err("not found; check the path to the scene's .yaml file")
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise err(f"cannot be read ({exc}); check the file's permissions") from None
+    except UnicodeDecodeError as exc:
+        raise err(f"is not a UTF-8 text (YAML) file ({exc}); give the scene's .yaml file") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
         raise err(f"is not valid YAML ({exc}); fix the syntax") from exc
     if not isinstance(data, Mapping):
         raise err("must hold a mapping with keys map, metres_per_pixel, labels")

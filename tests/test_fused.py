@@ -1,0 +1,72 @@
+"""The fused inference kernels agree with the trained modules they are built from."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from nsp_env.models import fused
+from nsp_env.models.config import NSPConfig
+from nsp_env.models.fused import EncoderPair, NSPInference, blocked_rows
+from nsp_env.models.networks import NSPModel
+
+
+@pytest.fixture
+def model() -> NSPModel:
+    torch.manual_seed(0)
+    return NSPModel(NSPConfig.for_dataset("sdd")).eval()
+
+
+def _frames(n: int, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return 50 * torch.randn(n, 2, generator=g), 10 * torch.randn(n, 2, generator=g)
+
+
+@pytest.mark.parametrize("n_agents", [7, fused.BLOCK_ROWS + 5])
+def test_encoder_pair_matches_both_lstm_cells(model, n_agents):
+    pair = EncoderPair(model)
+    goal_enc, col_enc = model.goal.encoder, model.collision.encoder
+    like = torch.zeros(1)
+    g, c = goal_enc.initial_state(n_agents, like), col_enc.initial_state(n_agents, like)
+    state = pair.initial_state(n_agents, like)
+    with torch.no_grad():
+        for step in range(3):
+            position, velocity = _frames(n_agents, seed=step)
+            g, c = goal_enc(position, velocity, g), col_enc(position, velocity, c)
+            state = pair.step(position, velocity, state)
+        codes = pair.codes(state)
+        torch.testing.assert_close(state[0][0], g[0], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(state[1][1], c[1], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(codes[0], goal_enc.code(g), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(codes[1], col_enc.code(c), atol=1e-5, rtol=1e-5)
+
+
+def test_tau_and_k_match_the_networks(model):
+    inference = NSPInference(model)
+    n, p = 9, fused.BLOCK_ROWS + 11  # pairs span two blocks
+    state = (torch.randn(n, 256), torch.randn(n, 256))
+    destination, _ = _frames(n)
+    g = torch.Generator().manual_seed(3)
+    pair_agent = torch.randint(0, n, (p,), generator=g)
+    neighbour = 30 * torch.randn(p, 4, generator=g)
+    with torch.no_grad():
+        tau = model.goal.tau(state, destination)
+        k = model.collision.k(state, pair_agent, neighbour)
+        code = model.goal.encoder.code(state)
+        torch.testing.assert_close(inference.tau(code, destination), tau, atol=1e-5, rtol=1e-5)
+        code = model.collision.encoder.code(state)
+        torch.testing.assert_close(
+            inference.k(code, pair_agent, neighbour), k, atol=1e-4, rtol=1e-5
+        )
+
+
+def test_blocked_rows_splits_and_joins():
+    x = torch.arange(10.0)[:, None]
+    calls = []
+
+    def double(rows):
+        calls.append(rows.shape[0])
+        return 2 * rows
+
+    torch.testing.assert_close(blocked_rows(double, x, block=4), 2 * x)
+    assert calls == [4, 4, 2]
