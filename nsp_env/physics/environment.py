@@ -33,9 +33,9 @@ from nsp_env.scenes.scene import Scene
 class ObstacleField:
     """Summed-area tables of one scene's obstacle and weakly repulsive pixels.
 
-    ``tables`` is ``[6, (H + 1) * (W + 1)]`` int64: for class c in (obstacle, weak), rows
-    3c + (0, 1, 2) hold the cumulative count, sum of column indices and sum of row indices, so
-    integer box sums are exact.
+    ``tables`` is ``[3 C, (H + 1) * (W + 1)]`` int64 for the C classes of (obstacle, weak) that
+    have pixels (``classes``): rows 3i + (0, 1, 2) hold the cumulative count, sum of column
+    indices and sum of row indices of class ``classes[i]``, so integer box sums are exact.
     """
 
     def __init__(self, obstacle: np.ndarray, weak: np.ndarray, device: str | torch.device = "cpu"):
@@ -49,14 +49,15 @@ class ObstacleField:
         h, w = obstacle.shape
         cols = np.arange(w, dtype=np.int64)[None, :]
         rows = np.arange(h, dtype=np.int64)[:, None]
-        planes = []
-        for mask in (obstacle, weak):
-            m = mask.astype(np.int64)
-            planes += [m, m * cols, m * rows]
-        sat = np.zeros((6, h + 1, w + 1), dtype=np.int64)
-        sat[:, 1:, 1:] = np.stack(planes).cumsum(1).cumsum(2)
+        # A class without pixels gets no tables (its sums are zero): 24 bytes per pixel saved.
+        self.classes = tuple(c for c, mask in enumerate((obstacle, weak)) if mask.any())
+        sat = np.zeros((3 * len(self.classes), h + 1, w + 1), dtype=np.int64)
+        for i, c in enumerate(self.classes):
+            m = (obstacle, weak)[c].astype(np.int64)
+            for j, plane in enumerate((m, m * cols, m * rows)):
+                sat[3 * i + j, 1:, 1:] = plane.cumsum(0).cumsum(1)
         self.height, self.width = h, w
-        self.tables = torch.from_numpy(sat.reshape(6, -1)).to(device)
+        self.tables = torch.from_numpy(sat.reshape(len(sat), (h + 1) * (w + 1))).to(device)
 
     @classmethod
     def from_scene(cls, scene: Scene, device: str | torch.device = "cpu") -> ObstacleField:
@@ -64,7 +65,8 @@ class ObstacleField:
         return _field_of(scene, str(device))
 
     def box_sums(self, lo: Tensor, hi: Tensor) -> Tensor:
-        """``[K, 6]`` int64 sums over the boxes [lo, hi) (``[K, 2]`` clipped (col, row) corners).
+        """``[K, 6]`` int64 sums over the boxes [lo, hi) (``[K, 2]`` clipped (col, row) corners):
+        (count, sum of columns, sum of rows) of obstacle pixels, then of weak pixels.
 
         One gather for all four corners of all boxes: S(hi) - S(col0, row1) - S(col1, row0) + S(lo).
         """
@@ -77,8 +79,14 @@ class ObstacleField:
                 lo[:, 1] * stride + lo[:, 0],
             ]
         )  # [4, K]
-        s = self.tables[:, corners]  # [6, 4, K]
-        return (s[:, 0] - s[:, 1] - s[:, 2] + s[:, 3]).T
+        s = self.tables[:, corners]  # [3 C, 4, K]
+        sums = (s[:, 0] - s[:, 1] - s[:, 2] + s[:, 3]).T
+        if len(self.classes) == 2:
+            return sums
+        full = sums.new_zeros(sums.shape[0], 6)
+        for i, c in enumerate(self.classes):
+            full[:, 3 * c : 3 * c + 3] = sums[:, 3 * i : 3 * i + 3]
+        return full
 
     def view_box(self, position: Tensor, velocity: Tensor, r_env: float) -> tuple[Tensor, Tensor]:
         """Clipped integer view boxes as (lo, hi) ``[K, 2]`` (col, row) int64 corners, [lo, hi).

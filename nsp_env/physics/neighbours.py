@@ -76,23 +76,6 @@ def in_neighbourhood(
     return mask & (in_cone | (speed2 == 0)), d2
 
 
-def neighbour_mask(
-    position: Tensor,
-    velocity: Tensor,
-    alive: Tensor,
-    r_col: float,
-    omega: float,
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Dense candidate test: (mask ``[B, N, N]``, dx, dy, d^2 ``[B, N, N]``), r_nj = (dx, dy)."""
-    x, y = position[..., 0], position[..., 1]
-    dx = x[:, :, None] - x[:, None, :]  # r_nj = p_n - p_j
-    dy = y[:, :, None] - y[:, None, :]
-    mask, d2 = in_neighbourhood(dx, dy, velocity[..., 0:1], velocity[..., 1:2], r_col, omega)
-    mask &= alive[:, :, None] & alive[:, None, :]
-    mask.diagonal(dim1=1, dim2=2).fill_(False)  # j != n
-    return mask, dx, dy, d2
-
-
 def _keep_nearest(mask: Tensor, distance: Tensor, k: int, index: Tensor | None = None) -> Tensor:
     """Restrict each row of ``mask`` (last dim = candidates) to its k nearest entries.
 
@@ -114,6 +97,23 @@ def _keep_nearest(mask: Tensor, distance: Tensor, k: int, index: Tensor | None =
     return mask & torch.zeros_like(mask).scatter_(-1, nearest, True)
 
 
+def _keep_nearest_packed(row: Tensor, distance: Tensor, k: int, n_rows: int) -> Tensor:
+    """``[P]`` bool: of packed pairs sorted by (row, candidate index), each row's k nearest.
+
+    Ties in distance keep the smaller candidate index (stable sorts), as `_keep_nearest` does.
+    """
+    counts = torch.bincount(row, minlength=n_rows)
+    if not bool((counts > k).any()):
+        return torch.ones_like(row, dtype=torch.bool)
+    by_distance = distance.argsort(stable=True)
+    order = by_distance[row[by_distance].argsort(stable=True)]  # by (row, distance, index)
+    start = counts.cumsum(0) - counts
+    rank = torch.arange(row.shape[0], device=row.device) - start[row[order]]
+    keep = torch.zeros_like(row, dtype=torch.bool)
+    keep[order] = rank < k
+    return keep
+
+
 def find_neighbours_dense(
     position: Tensor,
     velocity: Tensor,
@@ -122,19 +122,38 @@ def find_neighbours_dense(
     omega: float,
     max_neighbours: int,
 ) -> NeighbourPairs:
-    """All-pairs search, O(N^2) time and memory: the reference, and fastest for small N."""
-    mask, dx, dy, d2 = neighbour_mask(position, velocity, alive, r_col, omega)
-    mask = _keep_nearest(mask, d2, max_neighbours)
-    n = position.shape[1]
-    # Flat indices: one nonzero and index_selects instead of 3-D advanced indexing.
-    flat = mask.view(-1).nonzero().squeeze(1)
-    offset = torch.stack([dx.reshape(-1)[flat], dy.reshape(-1)[flat]], -1)
+    """All-pairs search, O(N^2) time and memory: the reference, and fastest for small N.
+
+    Only the distance test runs on all N^2 pairs; the few within r_col are packed first and the
+    cone, alive and j != n tests run on them alone.
+    """
+    b, n, _ = position.shape
+    x, y = position[..., 0], position[..., 1]
+    dx = x[:, :, None] - x[:, None, :]  # r_nj = p_n - p_j
+    dy = y[:, :, None] - y[:, None, :]
+    d2 = dx * dx + dy * dy  # the same rounding as `in_neighbourhood`
+    # NaN positions (allowed in dead slots) compare False here and never become pairs.
+    flat = (d2 < r_col * r_col).view(-1).nonzero().squeeze(1)
+    row, other = flat // n, flat % n  # row = b * N + n, the flat index of agent n
+    pair_dx, pair_dy, pair_d2 = dx.view(-1)[flat], dy.view(-1)[flat], d2.view(-1)[flat]
+    v = velocity.reshape(-1, 2)[row]
+    live = alive.reshape(-1)
+    keep, _ = in_neighbourhood(pair_dx, pair_dy, v[:, 0], v[:, 1], r_col, omega)
+    keep &= live[row] & live[row - row % n + other] & (row % n != other)
+    row, other, pair_dx, pair_dy, pair_d2 = (
+        t[keep] for t in (row, other, pair_dx, pair_dy, pair_d2)
+    )
+    nearest = _keep_nearest_packed(row, pair_d2, max_neighbours, b * n)
+    if not bool(nearest.all()):
+        row, other, pair_dx, pair_dy, pair_d2 = (
+            t[nearest] for t in (row, other, pair_dx, pair_dy, pair_d2)
+        )
     return NeighbourPairs(
-        env=flat // (n * n),
-        agent=(flat // n) % n,
-        other=flat % n,
-        offset=offset,
-        distance=torch.sqrt(d2.reshape(-1)[flat]),
+        env=row // n,
+        agent=row % n,
+        other=other,
+        offset=torch.stack([pair_dx, pair_dy], -1),
+        distance=torch.sqrt(pair_d2),
         n_agents=n,
     )
 

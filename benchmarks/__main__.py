@@ -1,0 +1,172 @@
+"""nsp-env's benchmark suite: one run, one table, one JSON file.
+
+    python -m benchmarks                  # everything (about 10 minutes on 2 cores)
+    python -m benchmarks --quick          # N <= 1000, B <= 8, no training (about 2 minutes)
+    python -m benchmarks --sections step peers --json runs/bench.json
+
+Sections
+    step      median ms per 0.4 s step: NSP (trained networks) and fixed social-force
+              parameters (sf25), physics alone and the full simulator step (+ walls, pymunk
+              contacts, ledger), for N = 50 ... 5000 (B = 1) and B = 8, 32, 64 (N = 200), each
+              in a fresh process with its peak resident memory.
+    peers     PySocialForce and JuPedSim's social force model on the same scenario (the
+              hall of `benchmarks.scenario`), when installed, as ratios to our
+              fixed-parameter physics step.
+    training  seconds per epoch of training stages 1 and 2 on SDD (needs the data).
+
+All times are float32 on CPU with ``--threads`` torch threads (2 by default, the machine's
+cores); medians over at least 10 calls and 1 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from pathlib import Path
+
+import torch
+
+from benchmarks import crowd_step, peers, training
+from benchmarks.timing import run_isolated
+
+FULL_AGENTS = (50, 100, 200, 500, 1000, 5000)
+FULL_ENVS = (8, 32, 64)
+
+
+def step_rows(agents, envs, models, threads: int) -> list[dict]:
+    """One row per (model, N, B): B = 1 for every N, then every B at N = 200."""
+    configs = [(m, n, 1) for m in models for n in agents]
+    configs += [(m, 200, b) for m in models for b in envs]
+    rows = []
+    for model, n, b in configs:
+        row = run_isolated(crowd_step.measure_step, threads, model=model, n_agents=n, n_envs=b)
+        print(_step_line(row), flush=True)
+        rows.append(row)
+    return rows
+
+
+def _step_line(row: dict) -> str:
+    if "error" in row:
+        return f"| {row['model']:>5} | {row['n_agents']:>5} | {row['n_envs']:>3} | {row['error']}"
+    return (
+        f"| {row['model']:>5} | {row['N']:>5} | {row['B']:>3} | {row['physics_ms']:>10.3f} |"
+        f" {row['simulator_ms']:>12.3f} | {row['simulator_mean_ms']:>9.3f} |"
+        f" {row['pairs_per_agent']:>5.2f} | {row['peak_rss_mb']:>8.0f} |"
+    )
+
+
+STEP_HEADER = (
+    "| model |     N |   B | physics ms | simulator ms |   mean ms |     K |  peak MB |\n"
+    "|-------|-------|-----|------------|--------------|-----------|-------|----------|"
+)
+
+
+def peer_rows(agents, ours: dict[int, float], threads: int) -> list[dict]:
+    """PySocialForce and JuPedSim rows with the ratio peer time / our fixed-parameter step."""
+    rows = []
+    for name, fn in (
+        ("pysocialforce", peers.pysocialforce_step),
+        ("jupedsim", peers.jupedsim_step),
+    ):
+        if not peers.available(name):
+            print(f"| {name} not installed (pip install {name}): skipped |")
+            continue
+        for n in agents:
+            for walls in (True,):
+                row = run_isolated(fn, threads, n_agents=n, walls=walls)
+                if n in ours and "ms_per_0.4s" in row:
+                    row["ratio_to_nsp_env_sf25"] = round(row["ms_per_0.4s"] / ours[n], 1)
+                print(_peer_line(row), flush=True)
+                rows.append(row)
+    return rows
+
+
+def _peer_line(row: dict) -> str:
+    if "error" in row:
+        return f"| {row.get('peer', '?')} | {row.get('n_agents')} | {row['error']} |"
+    ratio = row.get("ratio_to_nsp_env_sf25", float("nan"))
+    return (
+        f"| {row['peer']:<13} | {row['N']:>5} | {'yes' if row['walls'] else 'no':>5} |"
+        f" {row['ms_per_0.4s']:>13.3f} | {ratio:>12.1f} |"
+    )
+
+
+PEER_HEADER = (
+    "| peer          |     N | walls | ms per 0.4 s | x nsp-env sf25 |\n"
+    "|---------------|-------|-------|--------------|----------------|"
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        choices=("step", "peers", "training"),
+        default=["step", "peers", "training"],
+    )
+    parser.add_argument("--agents", type=int, nargs="+", default=None, help="N values (B = 1)")
+    parser.add_argument("--envs", type=int, nargs="+", default=None, help="B values (N = 200)")
+    parser.add_argument("--models", nargs="+", default=["nsp", "sf25"])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="N <= 1000, B <= 8, no training")
+    parser.add_argument(
+        "--data", default=None, help="dataset root (default: NSP_DATA / ../shared/data)"
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write every row here")
+    args = parser.parse_args(argv)
+    agents = args.agents or ([50, 200, 1000] if args.quick else list(FULL_AGENTS))
+    envs = args.envs or ([8] if args.quick else list(FULL_ENVS))
+    sections = [s for s in args.sections if not (args.quick and s == "training")]
+    torch.set_num_threads(args.threads)
+    report: dict = {
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "threads": args.threads,
+        "machine": platform.machine(),
+    }
+    print(f"torch {torch.__version__}, {args.threads} threads, float32, CPU")
+    if "step" in sections:
+        print(
+            "\nStep time, benchmark hall (200 agents per 1000 x 1000 px), median ms per 0.4 s "
+            "step; K = real neighbour pairs per agent; the mean includes NSP's LSTM warm-up "
+            "every 12th step\n"
+        )
+        print(STEP_HEADER)
+        report["step"] = step_rows(agents, envs, args.models, args.threads)
+    if "peers" in sections:
+        ours = {
+            r["N"]: r["physics_ms"]
+            for r in report.get("step", [])
+            if r.get("model") == "sf25" and r.get("B") == 1 and "physics_ms" in r
+        }
+        print("\nPeers on the same scenario (the hall with its pillars, ms per simulated 0.4 s)\n")
+        print(PEER_HEADER)
+        report["peers"] = peer_rows([n for n in agents if n <= 500], ours, args.threads)
+    if "training" in sections:
+        print("\nTraining throughput, NSP SDD train split, one epoch per stage\n")
+        try:
+            rows = training.epoch_times(args.data)
+        except FileNotFoundError as error:
+            print(f"skipped: {error}")
+            rows = []
+        for row in rows:
+            print(
+                f"| {row['stage']:<9} | {row['seconds_per_epoch']:>6.1f} s/epoch |"
+                f" {row['windows_per_second']:>8.1f} windows/s |"
+                f" {row['agents_per_second']:>8.1f} agents/s |"
+            )
+        report["training"] = rows
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2))
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

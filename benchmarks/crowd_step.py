@@ -1,0 +1,58 @@
+"""Step time of the crowd: fixed social-force parameters and the trained NSP networks.
+
+physics   = `nsp_env.physics.step` alone: neighbour search, theta from the parameter source (the
+            NSP networks or constants), the three forces and the Euler update.
+simulator = `CrowdSimulator.step`: physics + solid walls + pymunk contacts + the contact ledger
+            + rewards and arrivals (what an env step costs without building observations).
+
+The scene is the benchmark hall of `benchmarks.scenario` (constant density, 200 agents per
+1000 x 1000 px); all B environments start from the same seeded starts and goals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from benchmarks import scenario
+from benchmarks.timing import median_ms
+
+
+def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
+    """Median (and mean) ms per 0.4 s step for one (model, N, B) configuration."""
+    from nsp_env.crowd_models import make_crowd_model
+    from nsp_env.env import CrowdConfig, CrowdSimulator
+    from nsp_env.physics import step
+
+    world = scenario.nsp_env_scene(n_agents)
+    config = CrowdConfig(n_agents=n_agents, max_steps=10**9, on_goal="respawn")
+    source, force_config = make_crowd_model(model, world, config)
+    sim = CrowdSimulator(
+        world, config, n_envs=n_envs, crowd_model=source, force_config=force_config
+    )
+    start, goal = scenario.starts_and_goals(n_agents)
+    sim.reset(
+        seed=0,
+        positions_px=torch.tensor(start, dtype=torch.float32),
+        goals_px=torch.tensor(goal, dtype=torch.float32),
+    )
+    for _ in range(5):
+        sim.step()
+    state = sim.state
+    pairs = []
+
+    def physics() -> None:
+        pairs.append(len(step(state, sim.field, sim.crowd_model, sim.force_config).pairs))
+
+    physics_ms, _ = median_ms(physics)
+    simulator_ms, simulator_mean_ms = median_ms(sim.step)
+    return {
+        "model": model,
+        "N": n_agents,
+        "B": n_envs,
+        "physics_ms": round(physics_ms, 3),
+        "simulator_ms": round(simulator_ms, 3),
+        # The mean includes NSP's receding-window warm-up (8 LSTM steps every 12th step).
+        "simulator_mean_ms": round(simulator_mean_ms, 3),
+        "pairs_per_agent": round(float(np.mean(pairs)) / (n_agents * n_envs), 2),
+    }
