@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 import tempfile
 from pathlib import Path
 
@@ -38,7 +39,10 @@ def _metres(n_agents: int):
 
 
 def pysocialforce_step(n_agents: int, walls: bool = True) -> dict:
-    """Median ms per PySocialForce step (0.4 s) for N agents in the hall."""
+    """Median ms per PySocialForce step (0.4 s) for N agents in the hall (child process only:
+    pysocialforce opens ``file.log`` in the working directory on import, so this runs there in a
+    temporary folder)."""
+    os.chdir(tempfile.mkdtemp(prefix="pysocialforce-"))
     import pysocialforce as psf
     import toml
     from pysocialforce.utils.config import DefaultConfig

@@ -1,0 +1,77 @@
+"""Smoke runs of the benchmark suite (``python -m benchmarks``): it runs, prints, writes JSON."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str, tmp_path: Path) -> dict:
+    out = tmp_path / "bench.json"
+    result = subprocess.run(
+        [sys.executable, "-m", "benchmarks", *args, "--json", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    return json.loads(out.read_text()) | {"stdout": result.stdout}
+
+
+def test_step_section_reports_every_config(tmp_path):
+    report = _run(
+        "--sections",
+        "step",
+        "--agents",
+        "50",
+        "--envs",
+        "2",
+        "--models",
+        "sf25",
+        "nsp",
+        tmp_path=tmp_path,
+    )
+    rows = report["step"]
+    assert [(r["model"], r["N"], r["B"]) for r in rows] == [
+        ("sf25", 50, 1),
+        ("nsp", 50, 1),
+        ("sf25", 200, 2),
+        ("nsp", 200, 2),
+    ]
+    for row in rows:
+        assert "error" not in row, row
+        assert 0 < row["physics_ms"] < 1e4 and 0 < row["simulator_ms"] < 1e4
+        assert row["peak_rss_mb"] > 50  # a real child process with torch loaded
+    assert "| model |" in report["stdout"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    importlib.util.find_spec("jupedsim") is None, reason="jupedsim not installed (extra: bench)"
+)
+def test_peers_section_runs_jupedsim(tmp_path):
+    report = _run("--sections", "peers", "--agents", "50", tmp_path=tmp_path)
+    peers = [r for r in report["peers"] if r.get("peer") == "JuPedSim SFM"]
+    assert peers and peers[0]["N"] == 50 and peers[0]["ms_per_0.4s"] > 0
+
+
+def test_benchmark_scenario_is_the_same_for_everyone():
+    from benchmarks import scenario
+
+    start, goal = scenario.starts_and_goals(200)
+    mask = scenario.obstacle_mask(200)
+    assert mask.shape == (1000, 1000)
+    assert not mask[start[:, 1].astype(int), start[:, 0].astype(int)].any()
+    assert not mask[goal[:, 1].astype(int), goal[:, 0].astype(int)].any()
+    # Starts never overlap (JuPedSim refuses overlapping agents): >= 1.0 m apart.
+    gaps = np.linalg.norm(start[:, None] - start[None], axis=-1) + 1e9 * np.eye(200)
+    assert gaps.min() * scenario.METRES_PER_PIXEL >= 1.0 - 1e-9
