@@ -8,11 +8,14 @@ Agents that reach their goal leave the episode (RLlib handles agents that finish
 ``sb3_supersuit.py`` beside this file): actions in [-1, 1] scaled to the acceleration box, and
 the learned agents' speed limit.
 
-    pip install -e ".[ray]"          # ray[rllib]
+    python -m venv --system-site-packages .venv-rllib && . .venv-rllib/bin/activate
+    pip install -e ".[rllib]"        # ray[rllib], in its own virtualenv (see below)
     python examples/rllib_parallel.py --iterations 20 --out rllib_crowd
+    python examples/rllib_parallel.py --ray-address auto ...   # join a running Ray cluster
 
-Ray pins its own gymnasium (ray 2.61: gymnasium 1.2.2); install it in its own virtual
-environment if the project's other packages need a newer one. Writes ``<out>/checkpoint/`` (the
+RLlib pins its own gymnasium (ray 2.61: gymnasium 1.2.2), which would downgrade the project's, so
+install the ``rllib`` extra in a virtual environment of its own (the ``ray`` extra, Ray core for
+the experiment sweeps, does not pin gymnasium). Writes ``<out>/checkpoint/`` (the
 algorithm, ``Algorithm.from_checkpoint`` restores it) and ``<out>/results.json`` (return per
 iteration).
 """
@@ -41,6 +44,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--background", default=None, help="nsp, sf25, sf50 (default: nsp if shipped)")
     p.add_argument("--max-steps", type=int, default=200, help="episode limit, steps of 0.4 s")
     p.add_argument("--seed", type=int, default=0, help="seed")
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="join this Ray cluster (e.g. auto or ray://host:10001); default: a local instance",
+    )
     return p.parse_args(argv)
 
 
@@ -111,7 +119,10 @@ def main(argv: list[str] | None = None) -> dict:
         "background": args.background,
         "max_steps": args.max_steps,
     }
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    if args.ray_address:
+        ray.init(address=args.ray_address, log_to_driver=False, ignore_reinit_error=True)
+    else:
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     try:
         register_env(ENV_NAME, make_rllib_env)
         algo = build_config(args, env_config).build_algo()

@@ -22,6 +22,27 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _seed(text: str) -> int:
+    """A random seed: an integer 0 <= seed < 2**63 (torch.Generator's range)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a seed (an integer >= 0), got {text!r}"
+        ) from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"expected a seed 0 <= seed < 2**63, got {value}")
+    return value
+
+
+def _command_parser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser:
+    """The subcommand's own parser (its usage line is the one to show), else ``parser``."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
+            return action.choices[command]
+    return parser
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
@@ -35,7 +56,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--steps", type=_positive_int, default=150, help="steps of 0.4 s (default 150 = 60 s)"
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed")
     p.add_argument(
         "--model",
         default=None,
@@ -171,7 +192,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lr", type=float, default=None, help="Adam learning rate")
     p.add_argument("--batch-agents", type=_positive_int, default=None, help="agents per update")
     p.add_argument("--max-minutes", type=float, default=None, help="wall-time budget per stage")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
     p.add_argument(
         "--limit-agents",
@@ -227,7 +248,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="only the first N test pedestrians (quick checks)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the CVAE samples")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the CVAE samples")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_run_evaluate)
 
@@ -322,11 +343,47 @@ def _add_density(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="agent counts (default: 50 74 100 150 200 on coupa_0, 32 on zara2)",
     )
-    p.add_argument("--model", nargs="+", default=None, help="crowd models (default: nsp or sf25)")
-    p.add_argument("--seeds", type=int, default=3, help="seeds per cell")
+    p.add_argument(
+        "--model",
+        nargs="+",
+        default=None,
+        help="closed loop: crowd models or policies driving the crowd (nsp, sf25, sf50, cv, "
+        "lstm, orca, module:callable; default: nsp or sf25)",
+    )
+    p.add_argument(
+        "--open-loop",
+        nargs="+",
+        default=[],
+        metavar="PREDICTOR",
+        help="open loop (the paper's protocol for other predictors): predictors (cv, lstm, "
+        "module:callable) fed the first 8 frames the --crowd model simulated in each interval, "
+        "their 12 predicted frames scored",
+    )
+    p.add_argument("--crowd", default=None, help="crowd model of the open-loop runs (default nsp)")
+    p.add_argument("--seeds", type=_positive_int, default=3, help="seeds per cell")
     p.add_argument("--out", type=Path, default=Path("runs/density"), help="output folder")
     p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
+    _add_grid_arguments(p)
     p.set_defaults(func=_run_density)
+
+
+def _add_grid_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the grid runner (`nsp_env.experiments.sweep`)."""
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=1,
+        help="local worker processes (default 1: in this process); with --ray, the CPUs of the "
+        "local Ray instance",
+    )
+    p.add_argument("--ray", action="store_true", help="run the cells as Ray tasks")
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="join this Ray cluster (e.g. auto or ray://host:10001; implies --ray); "
+        "default: start a local one",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _run_density(args: argparse.Namespace) -> int:
@@ -347,6 +404,13 @@ def _run_density(args: argparse.Namespace) -> int:
         models,
         list(range(args.seeds)),
         data_root=None if args.data is None else str(args.data),
+        progress=not args.no_progress,
+        open_loop=args.open_loop,
+        crowd=args.crowd or default_crowd_model(),
+        out=args.out,
+        workers=args.workers,
+        use_ray=args.ray or args.ray_address is not None,
+        ray_address=args.ray_address,
     )
     rows = summarise(results)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -357,6 +421,108 @@ def _run_density(args: argparse.Namespace) -> int:
     plot_density(rows, args.out / "collision_rate_vs_agents.png")
     print(table)
     print(f"results: {args.out}")
+    return 0
+
+
+def _add_benchmark(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "benchmark",
+        help="policies and predictors on the same scenes and seeds: collisions, goals, speeds, "
+        "ADE/FDE",
+        description="Run policies and predictors on the same scenes and seeds (cells scene x N "
+        "x seed x policy x mode, cached per cell) and write a markdown table and a CSV: "
+        "collision rate, minimum distance, goal success, time to goal, path length over "
+        "straight line, speed distribution against the data's (Wasserstein-1), and ADE/FDE on "
+        "the dataset windows of the scene (neighbours replayed). Modes: closed (the policy "
+        "drives the crowd), open (predictors fed 8 frames of the NSP crowd), data-closed / "
+        "data-open (dataset windows). Details: nsp_env/experiments/benchmark.py.",
+    )
+    p.add_argument(
+        "--scene",
+        action="append",
+        default=None,
+        help="scene (repeatable; default sdd/coupa_0)",
+    )
+    p.add_argument(
+        "--agents", type=_positive_int, nargs="+", default=[100], help="crowd sizes (default 100)"
+    )
+    p.add_argument(
+        "--policy",
+        nargs="+",
+        default=None,
+        help="nsp, nsp:<checkpoint>, sf25, sf50, cv, orca, lstm, lstm:<checkpoint> or "
+        "module:callable (a predictor history [N, 8, 2] -> [N, 12, 2], px; default: nsp cv lstm)",
+    )
+    p.add_argument(
+        "--mode",
+        nargs="+",
+        choices=["closed", "open", "data-closed", "data-open"],
+        default=["closed", "open", "data-closed", "data-open"],
+        help="which modes to run (open modes only for predictors; default: all)",
+    )
+    p.add_argument("--seeds", type=_positive_int, default=3, help="seeds per cell")
+    p.add_argument("--duration", type=float, default=30.0, help="closed-loop run, s (default 30)")
+    p.add_argument("--crowd", default=None, help="crowd model of the open mode (default nsp)")
+    p.add_argument(
+        "--max-windows",
+        type=_positive_int,
+        default=200,
+        help="dataset windows per scene for ADE/FDE (default 200)",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/benchmark"), help="output folder")
+    p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
+    _add_grid_arguments(p)
+    p.set_defaults(func=_run_benchmark)
+
+
+def _run_benchmark(args: argparse.Namespace) -> int:
+    from nsp_env.crowd_models import default_crowd_model
+    from nsp_env.experiments.benchmark import (
+        benchmark_cells,
+        benchmark_csv,
+        format_benchmark_table,
+        summarise_benchmark,
+    )
+    from nsp_env.experiments.drivers import check_policy_name
+    from nsp_env.experiments.sweep import run_grid
+
+    scenes = {s: args.agents for s in (args.scene or ["sdd/coupa_0"])}
+    policies = args.policy or [default_crowd_model(), "cv", "lstm"]
+    for name in policies:  # fail early on a bad name, before any worker starts
+        check_policy_name(name)
+    data_root = None if args.data is None else str(args.data)
+    cells = benchmark_cells(
+        scenes,
+        policies,
+        list(range(args.seeds)),
+        modes=args.mode,
+        duration_s=args.duration,
+        crowd=args.crowd or default_crowd_model(),
+        data_root=data_root,
+        max_windows=args.max_windows,
+    )
+    if not cells:
+        raise ValueError("no cells: the open modes need a predictor (cv, lstm, module:callable)")
+    run = run_grid(
+        cells,
+        out=args.out,
+        workers=args.workers,
+        use_ray=args.ray or args.ray_address is not None,
+        ray_address=args.ray_address,
+        progress=not args.no_progress,
+        desc="benchmark cells",
+    )
+    rows = summarise_benchmark(run.results)
+    (args.out / "cells.json").write_text(json.dumps(run.results, indent=2))
+    (args.out / "summary.json").write_text(json.dumps(rows, indent=2))
+    table = format_benchmark_table(rows)
+    (args.out / "table.md").write_text(table + "\n")
+    (args.out / "results.csv").write_text(benchmark_csv(rows))
+    print(table)
+    print(
+        f"{len(run.computed)} cells computed, {len(run.cached)} cached, {run.wall_s:.1f} s; "
+        f"results: {args.out} (table.md, results.csv, cells/, manifest.json)"
+    )
     return 0
 
 
@@ -377,6 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluate(sub)
     _add_export(sub)
     _add_density(sub)
+    _add_benchmark(sub)
     return parser
 
 
@@ -385,11 +552,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    # Bad option values exit like argparse's own errors: the command's usage line, the reason,
+    # exit code 2, no traceback.
+    command_parser = _command_parser(parser, args.command)
+    data = getattr(args, "data", None)
+    if data is not None and not Path(data).is_dir():
+        command_parser.error(
+            f"argument --data: {data} is not a folder; pass the dataset root (the folder "
+            "holding sdd/ and eth_ucy/) or leave --data out to use NSP_DATA"
+        )
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, RuntimeError) as err:
+    except (ValueError, OSError, RuntimeError) as err:
         # Errors raised on purpose carry a message for the user; no traceback.
-        parser.exit(2, f"nsp-env {args.command}: error: {err}\n")
+        command_parser.error(str(err))
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import torch
 
 from nsp_env.cli import main
 
-SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export", "density"]
+SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export", "density", "benchmark"]
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:

@@ -48,3 +48,53 @@ def test_protocol_defaults_follow_the_paper() -> None:
     p = DensityProtocol()
     assert p.duration_s == 30.0 and p.intervals_s == (0.0, 4.0, 8.0)
     assert p.interval_frames == 20 and p.scored_frames == 12
+
+
+def test_overlapping_pairs_matches_the_ledger_predicate() -> None:
+    import torch
+
+    from nsp_env.experiments.density import overlapping_pairs
+
+    # Radius 1: pair (0, 1) at distance 1.5 overlaps; (1, 2) touches (distance 2) only.
+    p = torch.tensor([[[0.0, 0.0], [1.5, 0.0], [3.5, 0.0], [10.0, 0.0]]])
+    assert overlapping_pairs(p, 1.0) == 1
+    moved = p.clone()
+    moved[0, 3] = torch.tensor([3.6, 0.0])  # (2, 3) overlap in a second frame
+    assert overlapping_pairs(torch.cat([p, moved]), 1.0) == 2
+    alive = torch.tensor([[True, True, True, True], [True, True, True, False]])
+    assert overlapping_pairs(torch.cat([p, moved]), 1.0, alive) == 1
+
+
+def test_open_loop_cell_scores_predicted_frames() -> None:
+    import torch
+
+    from nsp_env.experiments.density import overlapping_pairs, simulated_frames
+
+    protocol = DensityProtocol(intervals_s=(0.0, 1.6))
+    a = run_density_cell("corridor", 20, "cv", seed=4, protocol=protocol, mode="open", crowd="sf25")
+    b = run_density_cell("corridor", 20, "cv", seed=4, protocol=protocol, mode="open", crowd="sf25")
+    assert a["mode"] == "open" and a["crowd"] == "sf25"
+    assert a["rates_percent"] == b["rates_percent"] and len(a["rates_percent"]) == 2
+    # Recompute interval (1) by hand: constant velocity from the 8th simulated frame.
+    run = simulated_frames("corridor", 20, "sf25", 4, 4 + 19, protocol.band_m)
+    who = run["alive"][7]
+    last, step = run["positions"][7, who], run["positions"][7, who] - run["positions"][6, who]
+    future = last[None] + step[None] * torch.arange(1, 13).view(-1, 1, 1)
+    m = overlapping_pairs(future, run["radius_px"])
+    n = int(who.sum())
+    assert a["colliding_pairs"][0] == m and a["agents_scored"][0] == n
+    assert a["rates_percent"][0] == pytest.approx(100.0 * m / (n * (n - 1) / 2))
+
+
+def test_closed_loop_policy_and_table_labels_modes() -> None:
+    from nsp_env.experiments.density import format_density_table
+
+    protocol = DensityProtocol(intervals_s=(0.0,), duration_s=8.0)
+    closed = run_density_cell("corridor", 15, "cv", seed=0, protocol=protocol)
+    opened = run_density_cell("corridor", 15, "cv", 0, protocol, mode="open", crowd="sf25")
+    assert closed["mode"] == "closed" and len(closed["rates_percent"]) == 1
+    table = format_density_table(summarise([closed, opened]))
+    assert "| corridor | 15 | cv | closed |" in table
+    assert "| corridor | 15 | cv | open (sf25 crowd) |" in table
+    with pytest.raises(ValueError, match="not a predictor"):
+        run_density_cell("corridor", 15, "sf25", 0, protocol, mode="open")

@@ -88,7 +88,7 @@ def test_rl_cross_the_crowd_example_tiny_budget(tmp_path: Path) -> None:
 def test_rllib_parallel_example_tiny_budget(tmp_path: Path) -> None:
     pytest.importorskip(
         "ray.rllib",
-        reason="ray[rllib] is not installed (optional extra nsp-env[ray]; ray pins its own "
+        reason="ray[rllib] is not installed (optional extra nsp-env[rllib]; rllib pins its own "
         "gymnasium, so it may live in a separate virtual environment)",
     )
     proc = run_example(

@@ -13,12 +13,26 @@ Protocol, with every choice the paper leaves open made explicit (`DensityProtoco
 * Intervals (1) 0-8 s, (2) 4-12 s, (3) 8-16 s, each 20 frames at 2.5 fps; the collision rate of
   an interval is M / (N (N - 1) / 2) over its last 12 frames, from the pymunk contact ledger,
   N = agents present in those frames; a pair collides when its discs overlap (distance < 2r).
+
+Two modes (``mode``):
+
+* ``"closed"``: the named policy drives every agent for the whole run (crowd models ``nsp``,
+  ``sf25``, ``sf50``; or a policy, ``cv``, ``lstm``, ``orca``, ``module:callable``, see
+  `nsp_env.experiments.drivers`), scored from the pymunk contact ledger as above.
+* ``"open"`` (the paper's protocol for the other predictors, Y-net and S-CSR): the crowd is
+  simulated by ``crowd`` (NSP), and in every interval a predictor is fed the first 8 simulated
+  frames of each agent present at the 8th frame and predicts the next 12; those 12 predicted
+  frames are scored with the same predicate (discs overlap, d^2 < (2r)^2 in float64) and
+  R_col = M / (N (N - 1) / 2), N = agents predicted.
+
+Cells run through `nsp_env.experiments.sweep` (worker processes or Ray, cached per cell).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import time
 
 import numpy as np
@@ -27,6 +41,8 @@ import torch
 from nsp_env.crowd_models import make_crowd_model
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.experiments.drivers import build_driver, is_force_model, open_loop_predict
+from nsp_env.metrics import collision_rate
 from nsp_env.physics.contacts import ContactLedger
 from nsp_env.scenes import Scene, boundary_band, load_scene
 
@@ -68,6 +84,17 @@ def density_scene(scene: Scene, band_m: float) -> Scene:
     return dataclasses.replace(scene, spawn_mask=band, goal_mask=band)
 
 
+def _density_simulator(
+    scene_name: str, n_agents: int, model: str, protocol: DensityProtocol, data_root: str | None
+) -> CrowdSimulator:
+    scene = density_scene(load_scene(scene_name, root=data_root), protocol.band_m)
+    config = CrowdConfig(n_agents=n_agents, max_steps=10**6, walls="solid")
+    if is_force_model(model):  # the crowd-model path, exactly as before
+        crowd_model, force_config = make_crowd_model(model, scene, config)
+        return CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
+    return CrowdSimulator(scene, config, **build_driver(model, scene, config).simulator_kwargs())
+
+
 def run_density_cell(
     scene_name: str,
     n_agents: int,
@@ -75,13 +102,20 @@ def run_density_cell(
     seed: int,
     protocol: DensityProtocol = DensityProtocol(),
     data_root: str | None = None,
+    mode: str = "closed",
+    crowd: str = "nsp",
 ) -> dict:
-    """One (scene, N, crowd model, seed) cell: collision rate per interval, %, and timings."""
+    """One (scene, N, policy, seed, mode) cell: collision rate per interval, %, and timings.
+
+    ``mode="open"``: ``model`` is a predictor scored open loop on the frames ``crowd`` simulates.
+    """
+    if mode == "open":
+        return run_open_loop_cell(scene_name, n_agents, model, seed, protocol, data_root, crowd)
+    if mode != "closed":
+        raise ValueError(f"mode must be 'closed' or 'open', got {mode!r}")
     started = time.perf_counter()
-    scene = density_scene(load_scene(scene_name, root=data_root), protocol.band_m)
-    config = CrowdConfig(n_agents=n_agents, max_steps=10**6, walls="solid")
-    crowd_model, force_config = make_crowd_model(model, scene, config)
-    sim = CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
+    sim = _density_simulator(scene_name, n_agents, model, protocol, data_root)
+    config = sim.config
     dt = config.dt
     steps = int(round(protocol.duration_s / dt))
     starts = [int(round(s / dt)) for s in protocol.intervals_s]
@@ -107,6 +141,7 @@ def run_density_cell(
         "scene": scene_name,
         "agents": n_agents,
         "model": model,
+        "mode": "closed",
         "seed": seed,
         "rates_percent": rates,
         "avg_percent": float(np.mean(rates)),
@@ -116,6 +151,178 @@ def run_density_cell(
     }
 
 
+@functools.lru_cache(maxsize=4)
+def simulated_frames(
+    scene_name: str,
+    n_agents: int,
+    crowd: str,
+    seed: int,
+    frames: int,
+    band_m: float,
+    data_root: str | None = None,
+) -> dict:
+    """Frames 0..``frames`` of a density run of ``crowd`` (cached: the open-loop cells of several
+    predictors share one simulation per worker). Tensors are CPU, px."""
+    protocol = DensityProtocol(band_m=band_m)
+    sim = _density_simulator(scene_name, n_agents, crowd, protocol, data_root)
+    state = sim.reset(seed=seed)
+    positions, alive = [state.position[0].clone()], [state.alive[0].clone()]
+    time_left = [state.time_left[0].clone()]
+    for _ in range(frames):
+        sim.step()
+        positions.append(sim.state.position[0].clone())
+        alive.append(sim.state.alive[0].clone())
+        time_left.append(sim.state.time_left[0].clone())
+    return {
+        "scene": sim.scene,
+        "positions": torch.stack(positions),  # [F + 1, N, 2]
+        "alive": torch.stack(alive),  # [F + 1, N]
+        "time_left": torch.stack(time_left),
+        "goal": state.goal[0].clone(),
+        "radius_px": float(sim.radius_px),
+        "dt": sim.config.dt,
+    }
+
+
+def overlapping_pairs(
+    positions: torch.Tensor, radius_px: float, alive: torch.Tensor | None = None
+) -> int:
+    """Distinct pairs whose discs overlap at any frame of ``positions`` ``[T, N, 2]`` px (both
+    alive, ``alive`` ``[T, N]``, when given): the contact ledger's predicate,
+    d^2 < (r_i + r_j)^2 in float64 (touching is not contact)."""
+    p = positions.to(torch.float64)
+    n = p.shape[1]
+    if n < 2:
+        return 0
+    d2 = ((p[:, :, None, :] - p[:, None, :, :]) ** 2).sum(-1)  # [T, N, N]
+    close = d2 < (2.0 * radius_px) ** 2
+    if alive is not None:
+        close &= alive[:, :, None] & alive[:, None, :]
+    hit = close.any(0)
+    return int(torch.triu(hit, diagonal=1).sum())
+
+
+def run_open_loop_cell(
+    scene_name: str,
+    n_agents: int,
+    predictor: str,
+    seed: int,
+    protocol: DensityProtocol = DensityProtocol(),
+    data_root: str | None = None,
+    crowd: str = "nsp",
+) -> dict:
+    """One open-loop cell: ``predictor`` fed the first 8 frames ``crowd`` simulated in each
+    interval, its 12 predicted frames scored (module docstring)."""
+    from nsp_env.experiments.drivers import predictor_policy
+
+    started = time.perf_counter()
+    dt = CrowdConfig().dt
+    starts = [int(round(s / dt)) for s in protocol.intervals_s]
+    observed = protocol.interval_frames - protocol.scored_frames
+    run = simulated_frames(
+        scene_name,
+        n_agents,
+        crowd,
+        seed,
+        max(starts) + protocol.interval_frames - 1,
+        protocol.band_m,
+        data_root,
+    )
+    policy = predictor_policy(predictor)
+    generator = torch.Generator().manual_seed(int(seed))
+    rates, pairs, scored = [], [], []
+    for s in starts:
+        last = s + observed - 1  # the 8th observed frame
+        who = run["alive"][last]
+        history = run["positions"][s : last + 1, who].transpose(0, 1)  # [M, 8, 2]
+        m = int(who.sum())
+        if m:
+            future = open_loop_predict(
+                policy,
+                history,
+                run["scene"],
+                run["dt"],
+                generator,
+                goals_px=run["goal"][who],
+                time_left=run["time_left"][last, who],
+            )[:, : protocol.scored_frames]
+            if future.shape[1] < protocol.scored_frames:
+                raise ValueError(
+                    f"predictor {predictor!r} predicts {future.shape[1]} frames; the density "
+                    f"experiment scores {protocol.scored_frames}"
+                )
+            count = overlapping_pairs(future.transpose(0, 1), run["radius_px"])
+        else:
+            count = 0
+        pairs.append(count)
+        scored.append(m)
+        rates.append(100.0 * float(collision_rate(count, m)))
+    return {
+        "scene": scene_name,
+        "agents": n_agents,
+        "model": predictor,
+        "mode": "open",
+        "crowd": crowd,
+        "seed": seed,
+        "rates_percent": rates,
+        "avg_percent": float(np.mean(rates)),
+        "colliding_pairs": pairs,
+        "agents_scored": scored,
+        "wall_s": round(time.perf_counter() - started, 3),
+    }
+
+
+def density_cell(config: dict) -> dict:
+    """Sweep entry point (`nsp_env.experiments.sweep`): a cell config -> its result."""
+    protocol = DensityProtocol(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in config.get("protocol", {}).items()}
+    )
+    return run_density_cell(
+        config["scene"],
+        int(config["agents"]),
+        config["policy"],
+        int(config["seed"]),
+        protocol,
+        config.get("data_root"),
+        mode=config.get("mode", "closed"),
+        crowd=config.get("crowd", "nsp"),
+    )
+
+
+def density_cells(
+    scenes: dict[str, list[int]],
+    models: list[str],
+    seeds: list[int],
+    protocol: DensityProtocol = DensityProtocol(),
+    data_root: str | None = None,
+    open_loop: list[str] = (),
+    crowd: str = "nsp",
+) -> list[dict]:
+    """Cell configs of a density grid: closed-loop ``models`` and open-loop ``open_loop``
+    predictors (on ``crowd``'s frames), every scene x N x seed."""
+    cells = []
+    for scene, ns in scenes.items():
+        for n in ns:
+            runs = [(m, "closed") for m in models] + [(p, "open") for p in open_loop]
+            for policy, mode in runs:
+                for seed in seeds:
+                    cell = {
+                        "kind": "density",
+                        "scene": scene,
+                        "agents": int(n),
+                        "policy": policy,
+                        "mode": mode,
+                        "seed": int(seed),
+                        "protocol": dataclasses.asdict(protocol),
+                    }
+                    if mode == "open":
+                        cell["crowd"] = crowd
+                    if data_root is not None:
+                        cell["data_root"] = str(data_root)
+                    cells.append(cell)
+    return cells
+
+
 def run_density(
     scenes: dict[str, list[int]],
     models: list[str],
@@ -123,32 +330,46 @@ def run_density(
     protocol: DensityProtocol = DensityProtocol(),
     data_root: str | None = None,
     progress: bool = True,
+    open_loop: list[str] = (),
+    crowd: str = "nsp",
+    out: str | os.PathLike | None = None,
+    workers: int = 1,
+    use_ray: bool = False,
+    ray_address: str | None = None,
 ) -> list[dict]:
-    """Every (scene, N, model, seed) cell, in order."""
-    from tqdm.auto import tqdm
+    """Every (scene, N, policy, mode, seed) cell, in order, through the grid runner
+    (`nsp_env.experiments.sweep.run_grid`: ``workers`` processes or Ray, cached under
+    ``out/cells`` when ``out`` is given)."""
+    from nsp_env.experiments.sweep import run_grid
 
-    cells = [
-        (s, n, m, seed) for s, ns in scenes.items() for n in ns for m in models for seed in seeds
-    ]
-    return [
-        run_density_cell(s, n, m, seed, protocol, data_root)
-        for s, n, m, seed in tqdm(cells, desc="density cells", disable=not progress)
-    ]
+    cells = density_cells(scenes, models, seeds, protocol, data_root, list(open_loop), crowd)
+    return run_grid(
+        cells,
+        out=out,
+        workers=workers,
+        use_ray=use_ray,
+        ray_address=ray_address,
+        progress=progress,
+        desc="density cells",
+    ).results
 
 
 def summarise(results: list[dict]) -> list[dict]:
     """Mean and standard deviation over seeds per (scene, N, model)."""
     groups: dict[tuple, list[dict]] = {}
     for r in results:
-        groups.setdefault((r["scene"], r["agents"], r["model"]), []).append(r)
+        key = (r["scene"], r["agents"], r["model"], r.get("mode", "closed"))
+        groups.setdefault(key, []).append(r)
     rows = []
-    for (scene, n, model), rs in groups.items():
+    for (scene, n, model, mode), rs in groups.items():
         rates = np.array([r["rates_percent"] + [r["avg_percent"]] for r in rs])
         rows.append(
             {
                 "scene": scene,
                 "agents": n,
                 "model": model,
+                "mode": mode,
+                "crowd": rs[0].get("crowd") if mode == "open" else None,
                 "seeds": len(rs),
                 "mean_percent": rates.mean(0).tolist(),
                 "std_percent": rates.std(0).tolist(),
@@ -159,10 +380,14 @@ def summarise(results: list[dict]) -> list[dict]:
 
 
 def format_density_table(rows: list[dict]) -> str:
-    """The paper's layout: intervals (1), (2), (3), avg, with the paper's NSP numbers beside."""
+    """The paper's layout: intervals (1), (2), (3), avg, with the paper's NSP numbers beside.
+
+    ``mode``: closed (the policy drives the crowd) or open (the predictor is fed 8 frames of the
+    simulated crowd and its 12 predicted frames are scored)."""
     lines = [
-        "| scene | N | model | (1) % | (2) % | (3) % | avg % | paper NSP (1)/(2)/(3)/avg % |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| scene | N | model | mode | (1) % | (2) % | (3) % | avg % "
+        "| paper NSP (1)/(2)/(3)/avg % |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         m, s = r["mean_percent"], r["std_percent"]
@@ -170,5 +395,10 @@ def format_density_table(rows: list[dict]) -> str:
         paper = (
             "/".join(f"{v:g}" for v in r["paper_nsp_percent"]) if r["paper_nsp_percent"] else "-"
         )
-        lines.append(f"| {r['scene']} | {r['agents']} | {r['model']} | {cells} | {paper} |")
+        mode = r.get("mode", "closed")
+        if mode == "open" and r.get("crowd"):
+            mode = f"open ({r['crowd']} crowd)"
+        lines.append(
+            f"| {r['scene']} | {r['agents']} | {r['model']} | {mode} | {cells} | {paper} |"
+        )
     return "\n".join(lines)

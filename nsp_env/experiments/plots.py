@@ -11,19 +11,23 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 
 def plot_density(rows: list[dict], path: Path) -> Path:
-    """Average collision rate (and its std over seeds) against N, one line per scene x model."""
+    """Average collision rate (and its std over seeds) against N, one line per scene x model x
+    mode (closed loop, or open loop for predictors)."""
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["scene"], r["model"]), []).append(r)
-    for (scene, model), rs in sorted(groups.items()):
+        groups.setdefault((r["scene"], r["model"], r.get("mode", "closed")), []).append(r)
+    drawn_paper = set()
+    for (scene, model, mode), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["agents"])
         n = [r["agents"] for r in rs]
         mean = [r["mean_percent"][3] for r in rs]
         std = [r["std_percent"][3] for r in rs]
-        ax.errorbar(n, mean, yerr=std, marker="o", capsize=3, label=f"{scene} - {model}")
+        label = f"{scene} - {model}" + (" (open loop)" if mode == "open" else "")
+        ax.errorbar(n, mean, yerr=std, marker="o", capsize=3, label=label)
         paper = [(r["agents"], r["paper_nsp_percent"][3]) for r in rs if r["paper_nsp_percent"]]
-        if paper:
+        if paper and scene not in drawn_paper:
+            drawn_paper.add(scene)
             ax.plot(
                 *zip(*paper, strict=True),
                 "k--",

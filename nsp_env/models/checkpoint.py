@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from nsp_env.io import atomic_write  # re-exported: `nsp_env.models.checkpoint.atomic_write`
 from nsp_env.models.config import NSPConfig
 from nsp_env.models.cvae import AlphaCVAE
 from nsp_env.models.networks import NSPModel
@@ -28,19 +28,6 @@ class CheckpointError(ValueError):
 
 #: Leading bytes of a torch ``.pt`` file (a zip archive) or a bare pickle (protocol 2 to 5).
 _PICKLE_MAGICS = (b"PK\x03\x04", b"\x80\x02", b"\x80\x03", b"\x80\x04", b"\x80\x05")
-
-
-def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename over ``path``, so a crash never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def save_nsp(

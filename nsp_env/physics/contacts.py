@@ -282,6 +282,48 @@ class ContactDetector:
             (self._native_slot == np.arange(n, dtype=np.int64)[None, :]).all()
         )
 
+    # ----------------------------------------------------------------------------- pickling
+
+    def __getstate__(self) -> dict:
+        """Plain data for pickle / ``copy.deepcopy``: pymunk Spaces and ``pymunk.batch``
+        buffers hold C pointers, so only the constructor arguments and every body's
+        (x, y, vx, vy) in slot order are stored; `__setstate__` rebuilds the spaces.
+
+        ``detect`` and ``resolve`` load every body's position and velocity before each pymunk
+        step, and SENSE-mode bodies are kinematic (no impulses), so in SENSE mode (the default)
+        a restored detector continues bit for bit. In RESOLVE mode pymunk's solver warm-starts
+        from the previous step's cached impulses, which are not carried over (pymunk's own
+        Space pickling restores them, but not in the same order, which is not exact either), so
+        after a restore RESOLVE results agree only to the solver's tolerance (~1e-2 px).
+        """
+        space = self.spaces[0]
+        return {
+            "version": 1,
+            "n_envs": self.n_envs,
+            "n_agents": self.n_agents,
+            "radius_px": self.radius_px.clone(),
+            "mode": self.mode.value,
+            "iterations": int(space.iterations),
+            "slop_px": float(space.collision_slop),
+            "correction": self.correction,
+            "bodies": np.stack([self._read_bodies(e) for e in range(self.n_envs)]),
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        """Rebuild the spaces (`__init__`) and put every body back where it was."""
+        self.__init__(
+            state["n_envs"],
+            state["n_agents"],
+            state["radius_px"],
+            state["mode"],
+            iterations=state["iterations"],
+            slop_px=state["slop_px"],
+            correction=state["correction"],
+        )
+        bodies = np.asarray(state["bodies"], dtype=np.float64)
+        for e in range(self.n_envs):
+            self._load(e, bodies[e, :, 0:2], bodies[e, :, 2:4])
+
     # ----------------------------------------------------------------------------- internals
 
     def _slots_of(self, e: int, ids: np.ndarray) -> np.ndarray:

@@ -57,6 +57,7 @@ class ObstacleField:
             for j, plane in enumerate((m, m * cols, m * rows)):
                 sat[3 * i + j, 1:, 1:] = plane.cumsum(0).cumsum(1)
         self.height, self.width = h, w
+        self._limit = torch.tensor([float(w), float(h)])  # (col, row) bounds of view boxes
         self.tables = torch.from_numpy(sat.reshape(len(sat), (h + 1) * (w + 1))).to(device)
 
     @classmethod
@@ -96,7 +97,8 @@ class ObstacleField:
         side = float(round(r_env))
         shift = torch.where(velocity < 0, side, torch.where(velocity == 0, float(side // 2), 0.0))
         start = torch.floor(position) - shift
-        limit = torch.tensor([self.width, self.height], dtype=start.dtype, device=start.device)
+        # Clip in floating point before the integer cast (far-off agents must not overflow it).
+        limit = self._limit.to(start.device, start.dtype)
         lo = torch.minimum(start.clamp_min(0.0), limit).to(torch.int64)
         hi = torch.minimum((start + side).clamp_min(0.0), limit).to(torch.int64)
         return lo, hi

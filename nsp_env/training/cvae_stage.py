@@ -21,11 +21,12 @@ import torch
 from tqdm.auto import tqdm
 
 from nsp_env.datasets.windows import WindowBatch
-from nsp_env.models.checkpoint import atomic_write, load_nsp, save_nsp
+from nsp_env.io import atomic_write
+from nsp_env.models.checkpoint import load_nsp, save_nsp
 from nsp_env.models.cvae import AlphaCVAE
 from nsp_env.models.networks import NSPModel
 from nsp_env.models.window_rollout import rollout_windows
-from nsp_env.training.trainer import append_csv_row
+from nsp_env.training.trainer import append_csv_row, resume_state, truncate_csv_log
 
 
 @torch.no_grad()
@@ -83,11 +84,14 @@ def train_cvae(
         stage_dir / "log.csv",
     )
     start, best = 0, {"val_loss": math.inf, "epoch": -1}
-    if resume and last.exists():
-        state = torch.load(last, weights_only=True)
+    # The training noise comes from torch's global RNG, which validation re-seeds every epoch;
+    # last.pt carries its state so that a resumed run draws the same noise.
+    state = resume_state(last) if resume else None
+    if state is not None:
         cvae.load_state_dict(state["cvae"])
         optimiser.load_state_dict(state["optimiser"])
         start, best = int(state["epoch"]) + 1, json.loads(state["best"])
+    truncate_csv_log(log_path, start)
     started = time.perf_counter()
     for epoch in range(start, epochs):
         cvae.train()
@@ -120,6 +124,7 @@ def train_cvae(
             "optimiser": optimiser.state_dict(),
             "epoch": epoch,
             "best": json.dumps(best),
+            "torch_rng": torch.get_rng_state(),
         }
         atomic_write(last, lambda tmp, s=state: torch.save(s, tmp))
         if (time.perf_counter() - started) / 60 > max_minutes:

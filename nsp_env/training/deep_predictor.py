@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from nsp_env.io import atomic_write_text
 from nsp_env.models.deep_predictor import (
     LSTMPredictor,
     LSTMPredictorConfig,
@@ -217,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     path = save_lstm_predictor(args.out, model, card)
     size_kb = os.path.getsize(path) / 1024
     card_text = _model_card(card, info["log"], size_kb)
-    path.with_suffix(".md").write_text(card_text)
+    atomic_write_text(path.with_suffix(".md"), card_text)
     print(f"wrote {path} ({size_kb:.0f} KiB): test ADE {test_ade:.2f} px, FDE {test_fde:.2f} px")
     return 0
 

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from nsp_env.evaluation.sdd import evaluate_sdd, format_table
+from nsp_env.io import atomic_write_text
 from nsp_env.models.checkpoint import load_nsp, save_nsp
 from nsp_env.models.registry import CHECKPOINT_DIR
 from nsp_env.training.data import first_windows, load_sdd, sdd_fields
@@ -78,11 +79,12 @@ def export_checkpoint(
         + "\n\n"
         + format_table(gt_rows, "NSP SDD test, ground-truth goal (diagnostic)")
     )
-    (out_dir / f"{name}.md").write_text(
+    atomic_write_text(
+        out_dir / f"{name}.md",
         f"# Model card: `{name}`\n\nNSP-SFM (Goal-Network, Collision-Network, k_env = "
         f"{float(model.k_env.detach()):.2f}, CVAE: {cvae is not None}) trained by this "
         "project's own code.\n\n"
         f"```json\n{json.dumps({k: v for k, v in card.items() if k != 'test'}, indent=2)}\n```\n\n"
-        f"{table}\n"
+        f"{table}\n",
     )
     return target

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from nsp_env.io import atomic_write_text
 from nsp_env.models.checkpoint import load_nsp
 from nsp_env.models.config import NSPConfig
 from nsp_env.models.networks import NSPModel
@@ -57,7 +58,7 @@ def run_training(
         "val_videos": list(val.scene_names),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
-    (out / "run.json").write_text(json.dumps(run_info, indent=2))
+    atomic_write_text(out / "run.json", json.dumps(run_info, indent=2))
     model = NSPModel(NSPConfig.for_dataset("sdd"))
     for name in stages:
         if name == "cvae":

@@ -5,9 +5,12 @@ augmentations. Stage "collision" (2): the Collision-Network and k_env with the G
 all three forces, teacher-forced neighbours. Stage "cvae" (3): the CVAE on the frozen model's
 one-step residuals alpha (`nsp_env.training.cvae_stage`).
 
-Every epoch writes ``last.pt`` (weights, optimiser, epoch, best score; loadable with
-``weights_only``) and a CSV row; the checkpoint with the best validation ADE (ground-truth
-goals, held-out training videos, never the test set) is kept as ``best.safetensors``.
+Every epoch writes ``last.pt`` (weights, optimiser, epoch, best score, torch's global RNG state;
+loadable with ``weights_only``) and a CSV row; the checkpoint with the best validation ADE
+(ground-truth goals, held-out training videos, never the test set) is kept as
+``best.safetensors``. Every file is written atomically (`nsp_env.io`). A resumed run continues
+bit for bit: epoch e shuffles with seed + e, the RNG state is restored, and the log rows of the
+epochs it redoes (those after ``last.pt``) are dropped first, so none is duplicated.
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ import torch
 from tqdm.auto import tqdm
 
 from nsp_env.datasets.windows import WindowBatch
-from nsp_env.models.checkpoint import atomic_write, save_nsp
+from nsp_env.io import atomic_write, write_csv_rows
+from nsp_env.models.checkpoint import save_nsp
 from nsp_env.models.networks import NSPModel
 from nsp_env.models.window_rollout import Forces, rollout_windows
 from nsp_env.physics.environment import ObstacleField
@@ -64,6 +68,40 @@ def append_csv_row(path: Path, row: dict) -> None:
         if new:
             writer.writeheader()
         writer.writerow(row)
+
+
+def truncate_csv_log(path: Path, first_epoch: int) -> None:
+    """Keep only the rows of epochs before ``first_epoch`` (atomically): a resumed run redoes
+    the epochs after its ``last.pt`` and must not log them twice. Rows cut short by a crash
+    are dropped too; without any row left the file is removed."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        fields = reader.fieldnames or []
+        rows = []
+        for row in reader:
+            try:
+                complete = None not in row and all(row.get(k) not in (None, "") for k in fields)
+                if complete and int(row["epoch"]) < first_epoch:
+                    rows.append(row)
+            except (KeyError, ValueError):
+                continue
+    if rows:
+        write_csv_rows(path, rows, fields)
+    else:
+        path.unlink()
+
+
+def resume_state(last: Path) -> dict | None:
+    """The contents of ``last.pt`` with torch's global RNG state restored from it (None if the
+    file does not exist)."""
+    if not last.exists():
+        return None
+    state = torch.load(last, weights_only=True)
+    if "torch_rng" in state:  # absent in checkpoints written before it was saved
+        torch.set_rng_state(state["torch_rng"])
+    return state
 
 
 def window_batches(
@@ -146,12 +184,13 @@ def train_stage(
             ]
         )
     start_epoch, best = 0, {"val_ade": math.inf, "val_fde": math.inf, "epoch": -1}
-    if resume and last.exists():
-        state = torch.load(last, weights_only=True)
+    state = resume_state(last) if resume else None
+    if state is not None:
         model.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         start_epoch, best = int(state["epoch"]) + 1, json.loads(state["best"])
         print(f"resuming {config.stage} stage at epoch {start_epoch} (best so far {best})")
+    truncate_csv_log(log_path, start_epoch)
     forces = stage_forces(config.stage)
     started = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
@@ -191,6 +230,7 @@ def train_stage(
             "optimiser": optimiser.state_dict(),
             "epoch": epoch,
             "best": json.dumps(best),
+            "torch_rng": torch.get_rng_state(),
         }
         atomic_write(last, lambda tmp, s=state: torch.save(s, tmp))
         if (time.perf_counter() - started) / 60 > config.max_minutes:
