@@ -220,3 +220,25 @@ def test_per_agent_radius() -> None:
     a = wall.project(pos, vel, torch.tensor(R), alive)
     b = wall.project(pos, vel, R, alive)
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+
+
+def test_map_border_is_solid_with_solid_walls() -> None:
+    """A crowd walking off the map's edge stops at it (disc inside), velocity along it dropped."""
+    from nsp_env.env import CrowdConfig, CrowdSimulator
+    from nsp_env.scenes import load_scene
+
+    scene = load_scene("plaza")
+    sim = CrowdSimulator(scene, CrowdConfig(n_agents=3, max_steps=100, on_goal="respawn"))
+    h, w = scene.labels.shape
+    start = torch.tensor([[[20.0, 500.0], [w - 20.0, 500.0], [750.0, 20.0]]])
+    goal = torch.tensor([[[-400.0, 500.0], [w + 400.0, 500.0], [750.0, -400.0]]])  # off the map
+    sim.reset(seed=0, positions_px=start, goals_px=goal)
+    r = sim.radius_px
+    for _ in range(20):
+        sim.step()
+        p = sim.state.position[0]
+        assert bool((p[:, 0] >= r - 1e-4).all() and (p[:, 0] <= w - r + 1e-4).all())
+        assert bool((p[:, 1] >= r - 1e-4).all() and (p[:, 1] <= h - r + 1e-4).all())
+    # Pressed against the border, the outward speed is gone.
+    v = sim.state.velocity[0]
+    assert float(v[0, 0]) == 0.0 and float(v[1, 0]) == 0.0 and float(v[2, 1]) == 0.0

@@ -33,7 +33,6 @@ Units
 from __future__ import annotations
 
 import dataclasses
-import functools
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -168,6 +167,7 @@ class CrowdEnv(ParallelEnv):
             from nsp_env.crowd_models import make_crowd_model
 
             crowd_model, force_config = make_crowd_model(crowd_model, self.scene, config)
+        self._spaces: dict[tuple[str, str], gymnasium.spaces.Box] = {}
         self.sim = CrowdSimulator(
             self.scene,
             config,
@@ -208,18 +208,25 @@ class CrowdEnv(ParallelEnv):
         return state
 
     # -- spaces ----------------------------------------------------------------------------
-    @functools.cache  # noqa: B019 - spaces are constant per env, as in PettingZoo
+    # Spaces are constant per env and agent; each agent gets one object, as PettingZoo expects
+    # (cached on the instance: a functools.cache on the method would keep every env alive).
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         """Flat float32 observation of one agent (layout in the module docstring)."""
-        self._index(agent)
-        return gymnasium.spaces.Box(-np.inf, np.inf, (self.sim.observation_size,), np.float32)
+        key = ("observation", agent)
+        if key not in self._spaces:
+            self._index(agent)
+            size = (self.sim.observation_size,)
+            self._spaces[key] = gymnasium.spaces.Box(-np.inf, np.inf, size, np.float32)
+        return self._spaces[key]
 
-    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
         """Acceleration in m/s^2, bounded by ``max_acceleration_mps2``."""
-        self._index(agent)
-        a = self.config.max_acceleration_mps2
-        return gymnasium.spaces.Box(-a, a, (2,), np.float32)
+        key = ("action", agent)
+        if key not in self._spaces:
+            self._index(agent)
+            a = self.config.max_acceleration_mps2
+            self._spaces[key] = gymnasium.spaces.Box(-a, a, (2,), np.float32)
+        return self._spaces[key]
 
     @property
     def state_space(self) -> gymnasium.spaces.Box:

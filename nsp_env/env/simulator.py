@@ -21,6 +21,7 @@ from nsp_env.env.spawning import SpawnSampler
 from nsp_env.physics.config import ForceConfig, force_config_for
 from nsp_env.physics.contacts import ContactDetector, ContactLedger, ContactMode
 from nsp_env.physics.environment import ObstacleField
+from nsp_env.physics.integrator import check_stable_time_step
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
 from nsp_env.physics.state import CrowdState
 from nsp_env.physics.step import Forces, StepResult, step
@@ -140,6 +141,7 @@ class CrowdSimulator:
                 )
             crowd_model = source
         self.crowd_model = crowd_model or SOCIAL_FORCE_PRESETS["sf25"]
+        check_stable_time_step(self.config.dt, self.crowd_model)
         self.crowd_radius_px = float(
             scene.agent_radius_px
             if self.config.agent_radius_m is None
@@ -355,6 +357,9 @@ class CrowdSimulator:
                 position, velocity = self.walls.project(
                     position, velocity, self._wall_radius, new.alive
                 )
+            position, velocity = self.walls.keep_on_map(
+                position, velocity, self._wall_radius, new.alive
+            )
             new = new.replace(position=position, velocity=velocity)
         if self.contact_mode is ContactMode.RESOLVE:
             position, velocity, contacts = self.contacts.resolve(

@@ -36,16 +36,19 @@ def blocked_rows(fn: Callable[..., Tensor], *rows: Tensor, block: int = BLOCK_RO
     return torch.cat([fn(*part) for part in parts])
 
 
-def mlp_inference(layers: nn.Sequential) -> Callable[[Tensor], Tensor]:
-    """The forward of a Linear/ReLU `nn.Sequential` with in-place ReLUs (no autograd)."""
-    steps = [(m.weight, m.bias) if isinstance(m, nn.Linear) else None for m in layers]
+class InferenceMLP:
+    """The forward of a Linear/ReLU `nn.Sequential` with in-place ReLUs (no autograd).
 
-    def forward(x: Tensor) -> Tensor:
-        for weights in steps:
+    Holds the layers' weights (not closures), so simulators that use it pickle and deep-copy.
+    """
+
+    def __init__(self, layers: nn.Sequential):
+        self.steps = [(m.weight, m.bias) if isinstance(m, nn.Linear) else None for m in layers]
+
+    def __call__(self, x: Tensor) -> Tensor:
+        for weights in self.steps:
             x = x.relu_() if weights is None else torch.nn.functional.linear(x, *weights)
         return x
-
-    return forward
 
 
 class EncoderPair:
@@ -130,10 +133,10 @@ class NSPInference:
         self.config = model.config
         self.encoders = EncoderPair(model)
         goal, collision = model.goal, model.collision
-        self._destination = mlp_inference(goal.destination)
-        self._goal_decoder = mlp_inference(goal.decoder)
-        self._neighbour = mlp_inference(collision.neighbour)
-        self._collision_decoder = mlp_inference(collision.decoder)
+        self._destination = InferenceMLP(goal.destination)
+        self._goal_decoder = InferenceMLP(goal.decoder)
+        self._neighbour = InferenceMLP(collision.neighbour)
+        self._collision_decoder = InferenceMLP(collision.decoder)
 
     def tau(self, goal_code: Tensor, destination: Tensor) -> Tensor:
         """``[A]`` tau = tau_a sigmoid(.) + tau_b, s (paper eq. 4); destination p~_T in px."""

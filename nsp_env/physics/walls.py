@@ -8,6 +8,10 @@ onto the free side and removes the velocity component pointing into it (the agen
 the wall). The forces themselves are unchanged; only the impossible part of the motion is
 removed, like a contact constraint. ``CrowdConfig.walls = "none"`` turns this off (pure NSP).
 
+The map's border is solid too (`keep_on_map`): the map is the world, and a disc that left it
+would walk where the map knows nothing (off-map agents also skip F_env and the obstacle
+check). Agents still reach goals next to the border: a goal is reached within its radius.
+
 The constraint uses a signed distance field of the map (px, positive in free space, negative
 inside obstacles, zero on the pixel edges between them) and its outward normal, precomputed
 once per scene at pixel centres and interpolated bilinearly at each agent's position.
@@ -128,3 +132,22 @@ class WallConstraint:
         position = flat_p.index_put((rows,), p + push).view(shape)
         velocity = flat_v.index_put((rows,), v).view(shape)
         return position, velocity
+
+    def keep_on_map(
+        self, position: Tensor, velocity: Tensor, radius_px: float | Tensor, alive: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Keep discs within the map, [r, W - r] x [r, H - r]; drop the outward velocity.
+
+        ``radius_px`` is a scalar or a per-agent tensor broadcastable to ``[B, N]``; dead slots
+        (which may be parked anywhere) are left alone.
+        """
+        radius = torch.as_tensor(radius_px, dtype=position.dtype, device=position.device)
+        radius = radius.unsqueeze(-1) if radius.dim() > 0 else radius
+        limit = torch.tensor([self.width, self.height], dtype=position.dtype)
+        clamped = torch.minimum(torch.maximum(position, radius), limit.to(position.device) - radius)
+        moved = (clamped != position) & alive.unsqueeze(-1)
+        if not bool(moved.any()):
+            return position, velocity
+        position = torch.where(moved, clamped, position)
+        # Zero the component along the clamped axis (it pointed off the map).
+        return position, torch.where(moved, 0.0, velocity)
