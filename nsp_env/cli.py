@@ -490,6 +490,10 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     policies = args.policy or [default_crowd_model(), "cv", "lstm"]
     for name in policies:  # fail early on a bad name, before any worker starts
         check_policy_name(name)
+    if not args.duration > 0:
+        raise ValueError(
+            f"argument --duration: expected a positive number of seconds, got {args.duration}"
+        )
     data_root = None if args.data is None else str(args.data)
     cells = benchmark_cells(
         scenes,

@@ -98,3 +98,11 @@ def test_closed_loop_policy_and_table_labels_modes() -> None:
     assert "| corridor | 15 | cv | open (sf25 crowd) |" in table
     with pytest.raises(ValueError, match="not a predictor"):
         run_density_cell("corridor", 15, "sf25", 0, protocol, mode="open")
+
+
+def test_density_scene_is_cached_by_name() -> None:
+    from nsp_env.experiments.density import density_scene_by_name
+
+    a = density_scene_by_name("corridor", 4.0)
+    assert density_scene_by_name("corridor", 4.0) is a
+    assert density_scene_by_name("corridor", 3.0) is not a

@@ -141,7 +141,7 @@ def test_desired_velocity_is_finite(state: CrowdState, dt: float, cap: float | N
     assert bool((v[reached] == 0).all())  # a reached goal asks for no motion
     if cap is not None:
         speed = torch.linalg.vector_norm(v, dim=-1)
-        assert bool((speed <= cap * (1 + 1e-9)).all())
+        assert bool((speed <= cap * (1 + 1e-6)).all())  # float32 rounding of the rescale
 
 
 @SETTINGS

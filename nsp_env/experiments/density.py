@@ -84,10 +84,18 @@ def density_scene(scene: Scene, band_m: float) -> Scene:
     return dataclasses.replace(scene, spawn_mask=band, goal_mask=band)
 
 
+@functools.lru_cache(maxsize=8)
+def density_scene_by_name(scene_name: str, band_m: float, data_root: str | None = None) -> Scene:
+    """`density_scene` of a scene name, cached by name: `load_scene` returns a new `Scene` each
+    call, which would miss `density_scene`'s cache and the physics' per-scene tables (about 1.5 s
+    of a 200-agent coupa_0 cell)."""
+    return density_scene(load_scene(scene_name, root=data_root), band_m)
+
+
 def _density_simulator(
     scene_name: str, n_agents: int, model: str, protocol: DensityProtocol, data_root: str | None
 ) -> CrowdSimulator:
-    scene = density_scene(load_scene(scene_name, root=data_root), protocol.band_m)
+    scene = density_scene_by_name(scene_name, protocol.band_m, data_root)
     config = CrowdConfig(n_agents=n_agents, max_steps=10**6, walls="solid")
     if is_force_model(model):  # the crowd-model path, exactly as before
         crowd_model, force_config = make_crowd_model(model, scene, config)
