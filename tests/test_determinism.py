@@ -109,7 +109,6 @@ def test_reset_seed_on_reused_env(crowd: str) -> None:
     assert_identical(run(reused, STEPS, 1), want)
 
 
-
 @pytest.mark.parametrize(
     ("crowd_name", "how"),
     [
