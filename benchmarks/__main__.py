@@ -74,7 +74,7 @@ def peer_rows(agents, ours: dict[int, float], threads: int) -> list[dict]:
             print(f"| {name} not installed (pip install {name}): skipped |")
             continue
         for n in agents:
-            for walls in (True,):
+            for walls in (False, True):
                 row = run_isolated(fn, threads, n_agents=n, walls=walls)
                 if n in ours and "ms_per_0.4s" in row:
                     row["ratio_to_nsp_env_sf25"] = round(row["ms_per_0.4s"] / ours[n], 1)

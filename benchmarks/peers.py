@@ -43,12 +43,13 @@ def pysocialforce_step(n_agents: int, walls: bool = True) -> dict:
     pysocialforce opens ``file.log`` in the working directory on import, so this runs there in a
     temporary folder)."""
     os.chdir(tempfile.mkdtemp(prefix="pysocialforce-"))
+    # pysocialforce sets the root logger to DEBUG on import (matplotlib and numba then log
+    # every step of their set-up); this child process keeps only warnings.
+    logging.disable(logging.INFO)
     import pysocialforce as psf
     import toml
     from pysocialforce.utils.config import DefaultConfig
 
-    # pysocialforce sets the root logger to DEBUG on import (numba then logs every compile).
-    logging.getLogger().setLevel(logging.WARNING)
     start, goal, side, pillars = _metres(n_agents)
     heading = goal - start
     velocity = SPEED_MPS * heading / np.linalg.norm(heading, axis=1, keepdims=True)

@@ -152,7 +152,12 @@ def test_no_effect_far_from_obstacles() -> None:
     wall = WallConstraint(obs)
     g = torch.Generator().manual_seed(2)
     pos = torch.rand(2, 400, 2, generator=g) * torch.tensor([W, H])
-    keep = torch.tensor([[true_distance(obs, p) > R + 1.0 for p in env.numpy()] for env in pos])
+
+    def clear(p) -> bool:  # away from the pillar and from the map's edge (also a wall)
+        edge = min(p[0], p[1], W - p[0], H - p[1])
+        return true_distance(obs, p) > R + 1.0 and edge > R + 1.0
+
+    keep = torch.tensor([[clear(p) for p in env.numpy()] for env in pos])
     pos = pos[:, keep.all(0)]  # same agents in both envs
     vel = torch.randn(pos.shape, generator=g) * 20
     new_pos, new_vel = _project(wall, pos, vel, passes=2)
@@ -162,9 +167,12 @@ def test_no_effect_far_from_obstacles() -> None:
 def test_free_map_outside_map_and_dead_agents_untouched() -> None:
     free = WallConstraint(np.zeros((H, W), bool))
     pos = torch.tensor([[[10.0, 10.0], [0.0, 0.0]]])
-    vel = torch.tensor([[[1.0, 2.0], [3.0, 4.0]]])
+    vel = torch.tensor([[[1.0, 2.0], [-3.0, -4.0]]])
     out = free.project(pos, vel, R, torch.ones(1, 2, dtype=torch.bool))
-    assert torch.equal(out[0], pos) and torch.equal(out[1], vel)
+    # Clear of the edge: untouched. In the corner: the map's edge is a wall, pushed inward
+    # (diagonally) and the velocity into the corner dropped.
+    assert torch.equal(out[0][0, 0], pos[0, 0]) and torch.equal(out[1][0, 0], vel[0, 0])
+    assert bool((out[0][0, 1] > 0).all()) and float(out[1][0, 1].abs().max()) < 1.0
 
     wall = WallConstraint(wall_map("east"))
     pos = torch.tensor([[[155.0, 50.0], [155.0, 60.0], [400.0, 50.0], [-5.0, -5.0]]])
@@ -237,8 +245,9 @@ def test_map_border_is_solid_with_solid_walls() -> None:
     for _ in range(20):
         sim.step()
         p = sim.state.position[0]
-        assert bool((p[:, 0] >= r - 1e-4).all() and (p[:, 0] <= w - r + 1e-4).all())
-        assert bool((p[:, 1] >= r - 1e-4).all() and (p[:, 1] <= h - r + 1e-4).all())
+        # Open floor along the edge: the whole disc stays on the map.
+        assert bool((p[:, 0] >= r - 0.5).all() and (p[:, 0] <= w - r + 0.5).all())
+        assert bool((p[:, 1] >= r - 0.5).all() and (p[:, 1] <= h - r + 0.5).all())
     # Pressed against the border, the outward speed is gone.
     v = sim.state.velocity[0]
     assert float(v[0, 0]) == 0.0 and float(v[1, 0]) == 0.0 and float(v[2, 1]) == 0.0

@@ -351,15 +351,16 @@ class CrowdSimulator:
         )
         new = result.state
         if self.walls is not None:
-            # Two passes settle discs wedged in concave corners.
-            position, velocity = new.position, new.velocity
+            # Centres that stepped off the map go back onto its edge; two passes of the wall
+            # projection (the edge counts as a wall) then settle discs in concave corners, and
+            # a last clamp keeps centres on the map where a gap is narrower than a disc.
+            alive = new.alive
+            position, velocity = self.walls.keep_on_map(new.position, new.velocity, alive)
             for _ in range(2):
                 position, velocity = self.walls.project(
-                    position, velocity, self._wall_radius, new.alive
+                    position, velocity, self._wall_radius, alive
                 )
-            position, velocity = self.walls.keep_on_map(
-                position, velocity, self._wall_radius, new.alive
-            )
+            position, velocity = self.walls.keep_on_map(position, velocity, alive)
             new = new.replace(position=position, velocity=velocity)
         if self.contact_mode is ContactMode.RESOLVE:
             position, velocity, contacts = self.contacts.resolve(

@@ -22,8 +22,9 @@ class SpawnError(RuntimeError):
 
 
 def _cells(mask: np.ndarray) -> Tensor:
-    rows, cols = np.nonzero(mask)
-    return torch.from_numpy(np.stack([cols, rows], axis=-1).astype(np.float32))
+    """Flat indices row * W + col of the mask's cells, int32 (4 bytes a cell, not 8 or 16)."""
+    flat = np.flatnonzero(mask)
+    return torch.from_numpy(flat.astype(np.int32 if mask.size < 2**31 else np.int64))
 
 
 @functools.lru_cache(maxsize=16)
@@ -52,7 +53,11 @@ class SpawnSampler:
     def __init__(self, scene: Scene, device: str | torch.device = "cpu", clearance_px: float = 0.0):
         self.scene = scene
         self.spawn_cells = _cells(scene.spawn_mask).to(device)
-        self.goal_cells = _cells(scene.goal_mask).to(device)
+        same = scene.goal_mask is scene.spawn_mask or np.array_equal(
+            scene.goal_mask, scene.spawn_mask
+        )
+        self.goal_cells = self.spawn_cells if same else _cells(scene.goal_mask).to(device)
+        self.width = scene.width
         self.diagonal_px = math.hypot(scene.width, scene.height)
         blocked = _sight_blockers(scene, int(round(clearance_px)))
         self.blocked = torch.from_numpy(blocked.astype(bool)).reshape(-1).to(device)
@@ -66,11 +71,12 @@ class SpawnSampler:
         row = torch.floor(points[..., 1]).to(torch.int64).clamp(0, h - 1)
         return ~self.blocked[row * w + col].any(-1)
 
-    @staticmethod
-    def _draw(cells: Tensor, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
+    def _draw(self, cells: Tensor, shape: tuple[int, ...], generator: torch.Generator) -> Tensor:
         index = torch.randint(len(cells), shape, generator=generator, device=cells.device)
         jitter = torch.rand((*shape, 2), generator=generator, device=cells.device)
-        return cells[index] + jitter  # a uniform point inside the chosen pixel
+        flat = cells[index].long()
+        corner = torch.stack([flat % self.width, flat // self.width], -1).float()
+        return corner + jitter  # a uniform point inside the chosen pixel
 
     def positions(
         self,

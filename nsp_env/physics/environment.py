@@ -50,12 +50,22 @@ class ObstacleField:
         cols = np.arange(w, dtype=np.int64)[None, :]
         rows = np.arange(h, dtype=np.int64)[:, None]
         # A class without pixels gets no tables (its sums are zero): 24 bytes per pixel saved.
+        # Tables are accumulated in place (no full-map temporaries beyond one plane).
         self.classes = tuple(c for c, mask in enumerate((obstacle, weak)) if mask.any())
         sat = np.zeros((3 * len(self.classes), h + 1, w + 1), dtype=np.int64)
         for i, c in enumerate(self.classes):
-            m = (obstacle, weak)[c].astype(np.int64)
-            for j, plane in enumerate((m, m * cols, m * rows)):
-                sat[3 * i + j, 1:, 1:] = plane.cumsum(0).cumsum(1)
+            mask = (obstacle, weak)[c]
+            count, col_sum, row_sum = (
+                sat[3 * i + 0, 1:, 1:],
+                sat[3 * i + 1, 1:, 1:],
+                sat[3 * i + 2, 1:, 1:],
+            )
+            count[...] = mask
+            np.multiply(count, cols, out=col_sum)
+            np.multiply(count, rows, out=row_sum)
+            for table in (count, col_sum, row_sum):
+                np.cumsum(table, axis=0, out=table)
+                np.cumsum(table, axis=1, out=table)
         self.height, self.width = h, w
         self._limit = torch.tensor([float(w), float(h)])  # (col, row) bounds of view boxes
         self.tables = torch.from_numpy(sat.reshape(len(sat), (h + 1) * (w + 1))).to(device)

@@ -8,9 +8,10 @@ onto the free side and removes the velocity component pointing into it (the agen
 the wall). The forces themselves are unchanged; only the impossible part of the motion is
 removed, like a contact constraint. ``CrowdConfig.walls = "none"`` turns this off (pure NSP).
 
-The map's border is solid too (`keep_on_map`): the map is the world, and a disc that left it
-would walk where the map knows nothing (off-map agents also skip F_env and the obstacle
-check). Agents still reach goals next to the border: a goal is reached within its radius.
+The map's border is solid too: the distance field treats the map's edge as a wall, and
+`keep_on_map` first brings back any disc that left the map (the map is the world: off the map a
+disc would walk where the map knows nothing). Agents still reach goals next to the border: a
+goal is reached within its radius.
 
 The constraint uses a signed distance field of the map (px, positive in free space, negative
 inside obstacles, zero on the pixel edges between them) and its outward normal, precomputed
@@ -30,23 +31,33 @@ class WallConstraint:
 
     def __init__(self, obstacle: np.ndarray, device: str | torch.device = "cpu"):
         obstacle = np.asarray(obstacle, dtype=bool)
-        free = (~obstacle).astype(np.uint8)
+        # The map's edge is a wall too: distances are taken on the map padded with one pixel of
+        # obstacle (then cropped), so a disc in the corner between a building and the edge is
+        # pushed out of both.
+        free = np.pad(~obstacle, 1, constant_values=False).astype(np.uint8)
         # Distance of each free pixel centre to the nearest obstacle pixel, and vice versa.
+        # (Full-map float32 arrays are built in place and freed early: a 25 Mpx map is 100 MB
+        # per array.)
         outside = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        inside = cv2.distanceTransform(
-            (~free.astype(bool)).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
-        )
+        inside = cv2.distanceTransform(1 - free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        del free
         # The transforms measure centre to centre; the boundary lies half a pixel before the
         # nearest pixel of the other kind, so shift both sides by 0.5 to make it the zero level.
-        sdf = np.where(obstacle, 0.5 - inside, outside - 0.5).astype(np.float32)
-        # Outward normal from a lightly smoothed field (pixel steps make raw gradients jagged).
-        smooth = cv2.GaussianBlur(sdf, (0, 0), sigmaX=1.5)
-        grad_y, grad_x = np.gradient(smooth)
-        normal = np.stack([grad_x, grad_y], -1)
+        np.subtract(outside, 0.5, out=outside)
+        np.subtract(0.5, inside, out=inside)
+        padded = np.where(np.pad(obstacle, 1, constant_values=True), inside, outside)
+        del inside, outside
+        # Outward normal from a lightly smoothed field (pixel steps make raw gradients jagged),
+        # taken on the padded field so that it points away from the map's edge as well.
+        grad_y, grad_x = np.gradient(cv2.GaussianBlur(padded, (0, 0), sigmaX=1.5))
+        normal = np.stack([grad_x[1:-1, 1:-1], grad_y[1:-1, 1:-1]], -1)
+        sdf = np.ascontiguousarray(padded[1:-1, 1:-1])
+        del grad_x, grad_y, padded
         norm = np.linalg.norm(normal, axis=-1, keepdims=True)
-        normal = np.where(norm > 1e-6, normal / np.maximum(norm, 1e-6), 0.0).astype(np.float32)
+        np.divide(normal, np.maximum(norm, 1e-6), out=normal)
+        normal[~(norm[..., 0] > 1e-6)] = 0.0
+        del norm
         self.height, self.width = obstacle.shape
-        self.has_obstacles = bool(obstacle.any())
         self.sdf = torch.from_numpy(sdf).reshape(-1).to(device)
         self.normal = torch.from_numpy(normal).reshape(-1, 2).to(device)
 
@@ -103,8 +114,6 @@ class WallConstraint:
                 ``[B, N]`` (``[N]`` or ``[B, N]``); each disc is kept its own radius away.
             alive: ``[B, N]`` bool; dead agents are not moved.
         """
-        if not self.has_obstacles:
-            return position, velocity
         shape = position.shape
         flat_p, flat_v = position.reshape(-1, 2), velocity.reshape(-1, 2)
         per_agent = isinstance(radius_px, Tensor) and radius_px.dim() > 0
@@ -134,20 +143,18 @@ class WallConstraint:
         return position, velocity
 
     def keep_on_map(
-        self, position: Tensor, velocity: Tensor, radius_px: float | Tensor, alive: Tensor
+        self, position: Tensor, velocity: Tensor, alive: Tensor, margin_px: float = 0.5
     ) -> tuple[Tensor, Tensor]:
-        """Keep discs within the map, [r, W - r] x [r, H - r]; drop the outward velocity.
+        """Bring centres that left the map back onto it (``margin_px`` inside the edge) and drop
+        their outward velocity; dead slots (which may be parked anywhere) are left alone.
 
-        ``radius_px`` is a scalar or a per-agent tensor broadcastable to ``[B, N]``; dead slots
-        (which may be parked anywhere) are left alone.
+        Only the centre is kept on the map: the distance field, which treats the edge as a
+        wall, keeps the disc itself off the edge wherever the free space leaves it room.
         """
-        radius = torch.as_tensor(radius_px, dtype=position.dtype, device=position.device)
-        radius = radius.unsqueeze(-1) if radius.dim() > 0 else radius
-        limit = torch.tensor([self.width, self.height], dtype=position.dtype)
-        clamped = torch.minimum(torch.maximum(position, radius), limit.to(position.device) - radius)
+        size = torch.tensor([self.width, self.height], dtype=position.dtype)
+        clamped = torch.minimum(position.clamp_min(margin_px), size.to(position.device) - margin_px)
         moved = (clamped != position) & alive.unsqueeze(-1)
         if not bool(moved.any()):
             return position, velocity
-        position = torch.where(moved, clamped, position)
-        # Zero the component along the clamped axis (it pointed off the map).
-        return position, torch.where(moved, 0.0, velocity)
+        # Zero the velocity along the clamped axis (it pointed off the map).
+        return torch.where(moved, clamped, position), torch.where(moved, 0.0, velocity)
