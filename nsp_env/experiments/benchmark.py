@@ -41,9 +41,9 @@ import torch
 from nsp_env.experiments.density import (
     DensityProtocol,
     _density_simulator,
+    open_loop_futures,
     overlapping_pairs,
     run_open_loop_cell,
-    simulated_frames,
 )
 from nsp_env.experiments.drivers import (
     as_policy,
@@ -213,38 +213,16 @@ def open_loop_metrics(
 ) -> dict:
     """Mode ``open``: the density experiment's open-loop scoring and the predicted speeds."""
     protocol = DensityProtocol()
-    cell = run_open_loop_cell(scene_name, n_agents, predictor, seed, protocol, data_root, crowd)
-    dt = 0.4
-    starts = [int(round(s / dt)) for s in protocol.intervals_s]
-    run = simulated_frames(
-        scene_name,
-        n_agents,
-        crowd,
-        seed,
-        max(starts) + protocol.interval_frames - 1,
-        protocol.band_m,
-        data_root,
-    )
-    policy = predictor_policy(predictor)
-    generator = torch.Generator().manual_seed(int(seed))
+    args = (scene_name, n_agents, predictor, seed, protocol, data_root, crowd)
+    futures = open_loop_futures(*args)
+    cell = run_open_loop_cell(*args, futures=futures)
+    run, intervals = futures
     speeds, smallest, closest = [], [], []
     mpp = run["scene"].metres_per_pixel
-    for s in starts:
-        last = s + 7
-        who = run["alive"][last]
-        if int(who.sum()) == 0:
+    for history, future in intervals:
+        if future.shape[0] == 0:
             continue
-        hist = run["positions"][s : last + 1, who].transpose(0, 1)
-        fut = open_loop_predict(
-            policy,
-            hist,
-            run["scene"],
-            run["dt"],
-            generator,
-            run["goal"][who],
-            run["time_left"][last, who],
-        )[:, : protocol.scored_frames]
-        track = torch.cat([hist[:, -1:], fut], 1).transpose(0, 1)  # [13, M, 2]
+        track = torch.cat([history[:, -1:], future], 1).transpose(0, 1)  # [13, M, 2]
         ones = torch.ones(track.shape[:2], dtype=torch.bool)
         speeds.append(_speeds(track, ones, run["dt"], mpp))
         a, b = _closest(track[1:], ones[1:])

@@ -210,7 +210,7 @@ def overlapping_pairs(
     return int(torch.triu(hit, diagonal=1).sum())
 
 
-def run_open_loop_cell(
+def open_loop_futures(
     scene_name: str,
     n_agents: int,
     predictor: str,
@@ -218,12 +218,12 @@ def run_open_loop_cell(
     protocol: DensityProtocol = DensityProtocol(),
     data_root: str | None = None,
     crowd: str = "nsp",
-) -> dict:
-    """One open-loop cell: ``predictor`` fed the first 8 frames ``crowd`` simulated in each
-    interval, its 12 predicted frames scored (module docstring)."""
+) -> tuple[dict, list[tuple[torch.Tensor, torch.Tensor]]]:
+    """The open-loop protocol's inputs and outputs: the ``crowd`` run (`simulated_frames`) and,
+    per interval, (the first 8 simulated frames ``[M, 8, 2]`` of the M agents present at the 8th,
+    the ``predictor``'s next ``scored_frames`` frames ``[M, 12, 2]``), px."""
     from nsp_env.experiments.drivers import predictor_policy
 
-    started = time.perf_counter()
     dt = CrowdConfig().dt
     starts = [int(round(s / dt)) for s in protocol.intervals_s]
     observed = protocol.interval_frames - protocol.scored_frames
@@ -238,13 +238,13 @@ def run_open_loop_cell(
     )
     policy = predictor_policy(predictor)
     generator = torch.Generator().manual_seed(int(seed))
-    rates, pairs, scored = [], [], []
+    intervals = []
     for s in starts:
         last = s + observed - 1  # the 8th observed frame
         who = run["alive"][last]
         history = run["positions"][s : last + 1, who].transpose(0, 1)  # [M, 8, 2]
-        m = int(who.sum())
-        if m:
+        future = history.new_zeros(0, protocol.scored_frames, 2)
+        if int(who.sum()):
             future = open_loop_predict(
                 policy,
                 history,
@@ -259,9 +259,31 @@ def run_open_loop_cell(
                     f"predictor {predictor!r} predicts {future.shape[1]} frames; the density "
                     f"experiment scores {protocol.scored_frames}"
                 )
-            count = overlapping_pairs(future.transpose(0, 1), run["radius_px"])
-        else:
-            count = 0
+        intervals.append((history, future))
+    return run, intervals
+
+
+def run_open_loop_cell(
+    scene_name: str,
+    n_agents: int,
+    predictor: str,
+    seed: int,
+    protocol: DensityProtocol = DensityProtocol(),
+    data_root: str | None = None,
+    crowd: str = "nsp",
+    futures: tuple[dict, list[tuple[torch.Tensor, torch.Tensor]]] | None = None,
+) -> dict:
+    """One open-loop cell: ``predictor`` fed the first 8 frames ``crowd`` simulated in each
+    interval, its 12 predicted frames scored (module docstring). ``futures``: the
+    `open_loop_futures` of these arguments, if already computed."""
+    started = time.perf_counter()
+    run, intervals = futures or open_loop_futures(
+        scene_name, n_agents, predictor, seed, protocol, data_root, crowd
+    )
+    rates, pairs, scored = [], [], []
+    for _, future in intervals:
+        m = future.shape[0]
+        count = overlapping_pairs(future.transpose(0, 1), run["radius_px"]) if m else 0
         pairs.append(count)
         scored.append(m)
         rates.append(100.0 * float(collision_rate(count, m)))
