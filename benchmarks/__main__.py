@@ -1,7 +1,7 @@
 """nsp-env's benchmark suite: one run, one table, one JSON file.
 
     python -m benchmarks                  # everything (about 10 minutes on 2 cores)
-    python -m benchmarks --quick          # N <= 1000, B <= 8, no training (about 2 minutes)
+    python -m benchmarks --quick          # N <= 1000, B <= 8, no training (a few minutes)
     python -m benchmarks --sections step peers --json runs/bench.json
 
 Sections
