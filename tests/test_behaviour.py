@@ -125,3 +125,20 @@ def test_crowd_stays_out_of_obstacles(walls: str) -> None:
         # Pure NSP: the soft F_env alone lets pedestrians into walls and pillars (which is
         # why the env makes obstacles solid by default).
         assert on_obstacle > 0
+
+
+def test_rays_read_the_distance_to_the_first_obstacle() -> None:
+    """Each ray reports its first blocked sample (obstacle pixel or off the map), else its range."""
+    from nsp_env.env.observation import RayCaster
+
+    mask = torch.zeros(200, 300, dtype=torch.bool)
+    mask[:, 150:] = True  # a wall from x = 150 px on
+    rays = RayCaster(mask, n_rays=4, range_px=100.0, n_samples=32)  # +x, +y, -x, -y
+    distance = rays.cast(torch.tensor([[[100.0, 100.5], [100.0, 10.0]]]))[0]
+    step = 100.0 / 32
+    # Agent 0: the wall 50 px ahead along +x (a sample lands on x = 150); open floor elsewhere.
+    assert float(distance[0, 0]) == pytest.approx(50.0, abs=step)
+    assert distance[0, 1:].tolist() == [100.0, 100.0, 100.0]
+    # Agent 1: 10 px below the map's top edge; looking up (-y) it leaves the map after 10 px.
+    assert float(distance[1, 3]) == pytest.approx(10.0 + step, abs=step)
+    assert float(distance[1, 0]) == pytest.approx(50.0, abs=step)
