@@ -183,3 +183,46 @@ def test_bad_reset_options() -> None:
         env.reset(seed=0, options={"position": [[0, 0]]})
     with pytest.raises(ValueError, match="positions_px must have shape"):
         env.reset(seed=0, options={"positions_px": np.zeros((3, 2))})
+
+
+def _towards_centre(env) -> dict:
+    """Full acceleration (5 m/s^2) towards the plaza's centre (30 m, 20 m), open floor."""
+    state = env.state().reshape(env.config.n_agents, 7)
+    actions = {}
+    for a in env.agents:
+        d = np.array([30.0, 20.0]) - state[env.agent_name_mapping[a], :2]
+        actions[a] = (5.0 * d / np.linalg.norm(d)).astype(np.float32)
+    return actions
+
+
+def test_learned_agents_keep_to_the_speed_limit() -> None:
+    """Full throttle for 20 steps: never faster than max_speed_mps, and the limit is reported."""
+    env = crowd_v0.parallel_env(scene="plaza", n_agents=4, learned_agents=2, crowd_model="sf25")
+    env.reset(seed=0)
+    limited_once = False
+    for _ in range(20):
+        _, _, _, _, infos = env.step(_towards_centre(env))
+        speed = np.linalg.norm(env.state().reshape(4, 7)[:2, 2:4], axis=1)
+        assert (speed <= 2.5 * (1 + 1e-5)).all(), speed
+        limited_once |= any(info["speed_limited"] for info in infos.values())
+        if not env.agents:
+            break
+    assert limited_once
+    with pytest.raises(ValueError, match="max_speed_mps must be positive"):
+        crowd_v0.parallel_env(scene="plaza", n_agents=4, max_speed_mps=0.0)
+
+
+def test_speed_limit_can_be_lifted() -> None:
+    env = crowd_v0.parallel_env(
+        scene="plaza", n_agents=4, learned_agents=1, crowd_model="sf25", max_speed_mps=None
+    )
+    assert (
+        env.max_speed_mps == 2.5
+    )  # None means the config's default, CrowdConfig.max_desired_speed_mps
+    free = crowd_v0.parallel_env(
+        scene="plaza", n_agents=4, learned_agents=1, crowd_model="sf25", max_speed_mps=float("inf")
+    )
+    free.reset(seed=0)
+    for _ in range(4):
+        free.step(_towards_centre(free))
+    assert np.linalg.norm(free.state().reshape(4, 7)[0, 2:4]) > 2.5

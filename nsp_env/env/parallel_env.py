@@ -16,6 +16,9 @@ Action
     (x right, y down the map), a_max = ``CrowdConfig.max_acceleration_mps2`` (5 m/s^2).
     NaN / infinite / mis-shaped actions raise; finite out-of-bound ones are clipped and
     reported in ``infos[agent]["action_clipped"]`` (or raise, with action_out_of_bounds="error").
+    Speed limit ``max_speed_mps`` (default ``CrowdConfig.max_desired_speed_mps``, 2.5 m/s; None
+    or inf for none): an acceleration that would take a learned agent past it is reduced so
+    that |v + dt a| = v_max, reported in ``infos[agent]["speed_limited"]`` (as in CrowdNav).
 Reward
     progress towards the goal (per metre) + collision penalty (per step in contact) + goal
     bonus, weights in `RewardConfig`.
@@ -33,6 +36,7 @@ Units
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -41,6 +45,7 @@ import gymnasium
 import numpy as np
 import torch
 from pettingzoo import ParallelEnv
+from torch import Tensor
 
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.simulator import CrowdSimulator
@@ -145,6 +150,7 @@ class CrowdEnv(ParallelEnv):
         render_mode: str | None = None,
         data_root: str | None = None,
         background_policy: Policy | None = None,
+        max_speed_mps: float | None = None,
     ):
         config = config or CrowdConfig()
         if n_agents is not None:
@@ -177,6 +183,13 @@ class CrowdEnv(ParallelEnv):
             background_policy=background_policy,
         )
         self.config = config
+        if max_speed_mps is None:
+            max_speed_mps = config.max_desired_speed_mps
+        if max_speed_mps is not None and not max_speed_mps > 0:
+            raise ValueError(f"max_speed_mps must be positive (m/s), got {max_speed_mps}")
+        self.max_speed_mps = (
+            None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
+        )
         self.render_mode = render_mode
         self._learned = learned
         self._controlled = torch.zeros(1, config.n_agents, dtype=torch.bool)
@@ -313,11 +326,32 @@ class CrowdEnv(ParallelEnv):
         clipped_full[index] = clipped
         return control, clipped_full
 
+    def _speed_limit(self, control: Tensor) -> tuple[Tensor, np.ndarray]:
+        """Reduce learned agents' accelerations so that |v + dt a| <= ``max_speed_mps``.
+
+        ``control`` is ``[1, N, 2]`` px/s^2; returns it limited and ``[N]`` bool, limited or not.
+        """
+        n = self.config.n_agents
+        if self.max_speed_mps is None:
+            return control, np.zeros(n, dtype=bool)
+        dt = self.config.dt
+        v = self.sim.state.velocity
+        v_max = self.max_speed_mps / self.scene.metres_per_pixel
+        v_new = v + dt * control
+        speed = torch.linalg.vector_norm(v_new, dim=-1)
+        over = (speed > v_max) & self._controlled
+        if not bool(over.any()):
+            return control, np.zeros(n, dtype=bool)
+        scale = (v_max / speed.clamp_min(v_max)).unsqueeze(-1)
+        limited = torch.where(over.unsqueeze(-1), (v_new * scale - v) / dt, control)
+        return limited, over[0].numpy()
+
     def step(self, actions: Mapping[str, Any]):
         """One 0.4 s step for every pedestrian; returns the five PettingZoo dicts."""
         if not self.agents:
             raise RuntimeError("the episode is over (no live agents); call reset()")
         control, clipped = self._actions_to_tensor(actions)
+        control, limited = self._speed_limit(control)
         outcome = self.sim.step(control=control, controlled=self._controlled)
         self._last_outcome = outcome
         mpp = self.scene.metres_per_pixel
@@ -341,6 +375,7 @@ class CrowdEnv(ParallelEnv):
                 "colliding": bool(colliding[i]),
                 "arrived": bool(arrived[i]),
                 "action_clipped": bool(clipped[i]),
+                "speed_limited": bool(limited[i]),
             }
             for a, i in live
         }
