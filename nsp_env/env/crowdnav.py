@@ -66,7 +66,7 @@ from nsp_env.crowd_models import default_crowd_model
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.observation import build_observations
 from nsp_env.env.parallel_env import ActionError, as_action
-from nsp_env.env.simulator import CrowdSimulator, StepOutcome
+from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
 
@@ -295,19 +295,6 @@ class CrowdNavEnv(gymnasium.Env):
             )
         return np.clip(value, -a_max, a_max), clipped
 
-    def _speed_limit(self, accel_px: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Reduce the acceleration so that |v + dt a| <= v_max (px/s^2 in and out)."""
-        if self.max_speed_mps is None:
-            return accel_px, False
-        dt = self.config.dt
-        v = self.sim.state.velocity[0, CONTROLLED].double().numpy()
-        v_max = self.max_speed_mps / self.scene.metres_per_pixel
-        v_new = v + dt * accel_px
-        speed = float(np.linalg.norm(v_new))
-        if speed <= v_max:
-            return accel_px, False
-        return (v_new * (v_max / speed) - v) / dt, True
-
     def _clip_velocity(self) -> bool:
         """After the step: clip the controlled agent's speed to v_max if it still exceeds it."""
         if self.max_speed_mps is None:
@@ -356,10 +343,15 @@ class CrowdNavEnv(gymnasium.Env):
             raise RuntimeError("the episode is over (or was never started); call reset()")
         value, clipped = self._validate(action)
         mpp = self.scene.metres_per_pixel
-        accel_px, limited = self._speed_limit(value / mpp)
         n = self.config.n_agents
         control = torch.zeros(1, n, 2)
-        control[0, CONTROLLED] = torch.from_numpy(accel_px).to(torch.float32)
+        control[0, CONTROLLED] = torch.from_numpy(value / mpp).to(torch.float32)
+        limited = False
+        if self.max_speed_mps is not None:
+            v_max = self.max_speed_mps / mpp
+            velocity = self.sim.state.velocity
+            control, over = limit_speed(velocity, control, self.config.dt, v_max, self._controlled)
+            limited = bool(over[0, CONTROLLED])
         before = self.sim.state
         outcome = self.sim.step(control=control, controlled=self._controlled)
         limited = self._clip_velocity() or limited

@@ -48,7 +48,7 @@ from pettingzoo import ParallelEnv
 from torch import Tensor
 
 from nsp_env.env.config import CrowdConfig
-from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.env.simulator import CrowdSimulator, limit_speed
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
 
@@ -327,24 +327,14 @@ class CrowdEnv(ParallelEnv):
         return control, clipped_full
 
     def _speed_limit(self, control: Tensor) -> tuple[Tensor, np.ndarray]:
-        """Reduce learned agents' accelerations so that |v + dt a| <= ``max_speed_mps``.
-
-        ``control`` is ``[1, N, 2]`` px/s^2; returns it limited and ``[N]`` bool, limited or not.
-        """
-        n = self.config.n_agents
+        """Learned agents' accelerations limited to ``max_speed_mps`` (`limit_speed`), and
+        ``[N]`` bool, limited or not."""
         if self.max_speed_mps is None:
-            return control, np.zeros(n, dtype=bool)
-        dt = self.config.dt
-        v = self.sim.state.velocity
+            return control, np.zeros(self.config.n_agents, dtype=bool)
         v_max = self.max_speed_mps / self.scene.metres_per_pixel
-        v_new = v + dt * control
-        speed = torch.linalg.vector_norm(v_new, dim=-1)
-        over = (speed > v_max) & self._controlled
-        if not bool(over.any()):
-            return control, np.zeros(n, dtype=bool)
-        scale = (v_max / speed.clamp_min(v_max)).unsqueeze(-1)
-        limited = torch.where(over.unsqueeze(-1), (v_new * scale - v) / dt, control)
-        return limited, over[0].numpy()
+        velocity = self.sim.state.velocity
+        control, over = limit_speed(velocity, control, self.config.dt, v_max, self._controlled)
+        return control, over[0].numpy()
 
     def step(self, actions: Mapping[str, Any]):
         """One 0.4 s step for every pedestrian; returns the five PettingZoo dicts."""

@@ -32,6 +32,25 @@ if TYPE_CHECKING:  # policies.base imports this module; the protocol is only nee
     from policies.base import Policy
 
 
+def limit_speed(
+    velocity: Tensor, control: Tensor, dt: float, max_speed_px: float, agents: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Reduce the accelerations of ``agents`` so that |v + dt a| <= ``max_speed_px``.
+
+    ``velocity`` and ``control`` are ``[B, N, 2]`` (px/s, px/s^2), ``agents`` ``[B, N]`` bool.
+    An acceleration that would overshoot is replaced by the one reaching exactly the limit along
+    the same new velocity direction. Returns the accelerations and ``[B, N]`` bool, limited.
+    """
+    v_new = velocity + dt * control
+    speed = torch.linalg.vector_norm(v_new, dim=-1)
+    over = (speed > max_speed_px) & agents
+    if not bool(over.any()):
+        return control, over
+    scale = (max_speed_px / speed.clamp_min(max_speed_px)).unsqueeze(-1)
+    limited = torch.where(over.unsqueeze(-1), (v_new * scale - velocity) / dt, control)
+    return limited, over
+
+
 @dataclasses.dataclass(frozen=True)
 class StepOutcome:
     """What one batched step produced, beyond the new state.
