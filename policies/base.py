@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.models.crowd_model import straight_history
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, FixedParameters, ParameterSource
 from nsp_env.physics.step import compute_forces
 
@@ -117,18 +118,6 @@ def clip_norm(vectors: Tensor, max_norm: float | None) -> Tensor:
         return vectors
     norm = torch.linalg.vector_norm(vectors, dim=-1, keepdim=True)
     return vectors * (max_norm / norm.clamp_min(max_norm))
-
-
-def straight_history(position: Tensor, velocity: Tensor, length: int, dt: float, lag0: int = 0):
-    """``[..., length, 2]`` synthetic past at constant velocity ending ``lag0`` steps ago.
-
-    Frame m is p - (length - 1 - m + lag0) dt v: the warm-up NSP and the predictors use for an
-    agent that starts without observed frames.
-    """
-    lag = torch.arange(
-        length - 1 + lag0, lag0 - 1, -1, dtype=position.dtype, device=position.device
-    )
-    return position.unsqueeze(-2) - (lag * dt)[:, None] * velocity.unsqueeze(-2)
 
 
 def agent_mask(spec: Any, n_envs: int, n_agents: int, device: torch.device | None = None) -> Tensor:

@@ -23,6 +23,20 @@ from nsp_env.physics.parameters import ForceParameters
 from nsp_env.physics.state import CrowdState
 
 
+def straight_history(
+    position: Tensor, velocity: Tensor, length: int, dt: float, lag0: int = 0
+) -> Tensor:
+    """``[..., length, 2]`` synthetic past at constant velocity ending ``lag0`` steps ago.
+
+    Frame m is p - (length - 1 - m + lag0) dt v: the warm-up NSP and the predictors use for an
+    agent that starts without observed frames.
+    """
+    lag = torch.arange(
+        length - 1 + lag0, lag0 - 1, -1, dtype=position.dtype, device=position.device
+    )
+    return position.unsqueeze(-2) - (lag * dt)[:, None] * velocity.unsqueeze(-2)
+
+
 class NSPCrowdModel:
     """A `ParameterSource` backed by a trained `NSPModel` (batched over all agents).
 
@@ -58,8 +72,7 @@ class NSPCrowdModel:
         """Warm up on a straight-line history at each agent's start velocity."""
         position = state.position.reshape(-1, 2)
         velocity = state.velocity.reshape(-1, 2)
-        lag = torch.arange(7, -1, -1, dtype=position.dtype, device=position.device)  # 7 .. 0
-        history = position[:, None] - lag[None, :, None] * self.config.dt * velocity[:, None]
+        history = straight_history(position, velocity, self.config.obs_len, self.config.dt)
         if env_mask is not None and self._history is not None:
             keep = ~env_mask.repeat_interleave(state.n_agents)
             history = torch.where(keep[:, None, None], self._history, history)
