@@ -58,6 +58,7 @@ class WallConstraint:
         normal[~(norm[..., 0] > 1e-6)] = 0.0
         del norm
         self.height, self.width = obstacle.shape
+        self._size = torch.tensor([float(self.width), float(self.height)])  # (x, y) extent, px
         self.sdf = torch.from_numpy(sdf).reshape(-1).to(device)
         self.normal = torch.from_numpy(normal).reshape(-1, 2).to(device)
 
@@ -151,8 +152,8 @@ class WallConstraint:
         Only the centre is kept on the map: the distance field, which treats the edge as a
         wall, keeps the disc itself off the edge wherever the free space leaves it room.
         """
-        size = torch.tensor([self.width, self.height], dtype=position.dtype)
-        clamped = torch.minimum(position.clamp_min(margin_px), size.to(position.device) - margin_px)
+        high = self._size.to(position.device, position.dtype) - margin_px
+        clamped = torch.minimum(position.clamp_min(margin_px), high)
         moved = (clamped != position) & alive.unsqueeze(-1)
         if not bool(moved.any()):
             return position, velocity
