@@ -16,16 +16,39 @@ from nsp_env.io import atomic_write_text
 from nsp_env.models.checkpoint import load_nsp
 from nsp_env.models.config import NSPConfig
 from nsp_env.models.networks import NSPModel
-from nsp_env.training.data import first_windows, load_sdd
+from nsp_env.training.data import collision_distances, first_windows, load_training_data
 from nsp_env.training.trainer import StageConfig, train_stage
 
-#: Defaults per stage: (epochs, lr, agents per update, wall-time budget in minutes).
+#: Defaults per dataset and stage: epochs, lr, agents per update, wall-time budget (minutes).
+#: ETH/UCY trains five folds, so each gets a fifth of SDD's budget.
 STAGE_DEFAULTS = {
-    "goal": StageConfig(stage="goal", epochs=150, lr=3e-4, batch_agents=512, max_minutes=30),
-    "collision": StageConfig(
-        stage="collision", epochs=60, lr=1e-4, batch_agents=256, max_minutes=38
-    ),
+    "sdd": {
+        "goal": StageConfig(stage="goal", epochs=150, lr=3e-4, batch_agents=512, max_minutes=30),
+        "collision": StageConfig(
+            stage="collision", epochs=60, lr=1e-4, batch_agents=256, max_minutes=38
+        ),
+    },
+    "eth_ucy": {
+        "goal": StageConfig(stage="goal", epochs=100, lr=3e-4, batch_agents=512, max_minutes=7),
+        "collision": StageConfig(
+            stage="collision", epochs=30, lr=1e-4, batch_agents=256, max_minutes=6
+        ),
+    },
 }
+
+
+#: Wall-time budget of the CVAE stage per dataset, minutes.
+CVAE_MAX_MINUTES = {"sdd": 20.0, "eth_ucy": 3.0}
+
+
+def describe_data(dataset: str, fold: str | None) -> str:
+    """The training data of a run, for its model card."""
+    if dataset == "sdd":
+        return "NSP SDD windows (train minus validation videos)"
+    return (
+        f"ETH/UCY Social-GAN leave-one-out fold '{fold}' (train and val folders: the other "
+        "scenes; test: the held-out scene), in map pixels through Y-net's homographies"
+    )
 
 
 def run_training(
@@ -39,10 +62,14 @@ def run_training(
     seed: int = 0,
     resume: bool = True,
     limit_agents: int | None = None,
+    dataset: str = "sdd",
+    fold: str | None = None,
+    collision_weight: float | None = None,
 ) -> None:
-    """Train the requested stage(s) of NSP-SFM on the NSP SDD windows into ``out``."""
+    """Train the requested stage(s) of NSP-SFM into ``out``: on the NSP SDD windows, or on one
+    ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold."""
+    data = load_training_data(dataset, fold, root)
     out.mkdir(parents=True, exist_ok=True)
-    data = load_sdd(root)
     if limit_agents is not None:
         # Smoke runs: the first windows holding about limit_agents agents of each split.
         data = {name: (first_windows(batch, limit_agents), f) for name, (batch, f) in data.items()}
@@ -51,6 +78,8 @@ def run_training(
     stages = ["goal", "collision", "cvae"] if stage == "all" else [stage]
     run_info = {
         "command": "nsp-env train",
+        "dataset": dataset,
+        "fold": fold,
         "torch": torch.__version__,
         "python": platform.python_version(),
         "train_agents": train.num_agents,
@@ -59,12 +88,15 @@ def run_training(
         "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     atomic_write_text(out / "run.json", json.dumps(run_info, indent=2))
-    model = NSPModel(NSPConfig.for_dataset("sdd"))
+    model = NSPModel(NSPConfig.for_dataset(fold or dataset))
     for name in stages:
         if name == "cvae":
             from nsp_env.training.cvae_stage import train_cvae
 
-            train_cvae(out, data, epochs=epochs, lr=lr, seed=seed, resume=resume)
+            budget = CVAE_MAX_MINUTES[dataset] if max_minutes is None else max_minutes
+            train_cvae(
+                out, data, epochs=epochs, lr=lr, seed=seed, resume=resume, max_minutes=budget
+            )
             continue
         if name == "collision":
             # Stage 2 starts from the best stage-1 Goal-Network.
@@ -75,7 +107,7 @@ def run_training(
                 )
             loaded, _, _ = load_nsp(goal_best)
             model.goal.load_state_dict(loaded.goal.state_dict())
-        base = STAGE_DEFAULTS[name]
+        base = STAGE_DEFAULTS[dataset][name]
         cfg = dataclasses.replace(
             base,
             epochs=epochs or base.epochs,
@@ -83,6 +115,9 @@ def run_training(
             batch_agents=batch_agents or base.batch_agents,
             max_minutes=max_minutes if max_minutes is not None else base.max_minutes,
             seed=seed,
+            collision_weight=(
+                base.collision_weight if collision_weight is None else collision_weight
+            ),
         )
         started = time.perf_counter()
         best = train_stage(
@@ -93,8 +128,9 @@ def run_training(
             cfg,
             out / name,
             resume=resume,
-            card={"data": "NSP SDD windows (train minus validation videos)", **run_info},
+            card={"data": describe_data(dataset, fold), **run_info},
             val_fields=fields["val"],
+            collision_distance=collision_distances(dataset, [train, val], root),
         )
         print(
             f"stage {name}: best epoch {best['epoch']}, validation ADE {best['val_ade']:.3f} px "

@@ -49,6 +49,9 @@ class StageConfig:
         seed: seeds the shuffling; epoch e uses seed + e, so a resumed run repeats the order.
         max_minutes: stop (after a complete epoch) once this much wall time has passed.
         k_env_lr: Adam learning rate of the scalar k_env in stage 2, px^2/s^2 per update.
+        collision_weight: lambda_col, weight of the intrusion loss (`intrusion_loss`) beside
+            l_traj in stage 2, and of the mean intrusion beside ADE in model selection. 0 is
+            the paper's objective, whose optimum on SDD is k_nj -> 0 (docs/nsp.md).
     """
 
     stage: str = "goal"
@@ -58,6 +61,7 @@ class StageConfig:
     seed: int = 0
     max_minutes: float = math.inf
     k_env_lr: float = 0.5
+    collision_weight: float = 0.0
 
 
 def append_csv_row(path: Path, row: dict) -> None:
@@ -130,6 +134,45 @@ def displacement_errors(pred: torch.Tensor, truth: torch.Tensor) -> tuple[float,
     return float(err.mean()), float(err[:, -1].mean())
 
 
+def _intrusion(
+    pred: torch.Tensor, batch: WindowBatch, collision_distance: torch.Tensor, obs_len: int
+) -> torch.Tensor:
+    """Per-edge intrusion depth relu(min(d_gt, 2r) - d_pred), px, over the neighbour edges of
+    the predicted frames (see `intrusion_loss`)."""
+    e = (batch.neighbour_frame >= obs_len).nonzero(as_tuple=True)[0]
+    agent, frame = batch.neighbour_agent[e], batch.neighbour_frame[e]
+    neighbour = batch.neighbour_positions[e]
+    # +1e-6 px^2 keeps the gradient of the distance finite for coincident points.
+    d_pred = ((pred[agent, frame - obs_len] - neighbour).square().sum(-1) + 1e-6).sqrt()
+    d_true = torch.linalg.vector_norm(batch.positions[agent, frame] - neighbour, dim=-1)
+    target = torch.minimum(d_true, collision_distance[batch.scene_index[agent]])
+    return torch.relu(target - d_pred)
+
+
+def intrusion_loss(
+    pred: torch.Tensor, batch: WindowBatch, collision_distance: torch.Tensor, obs_len: int = 8
+) -> torch.Tensor:
+    """l_col, px^2: how much closer than the ground truth the predicted pedestrians come to
+    their neighbours, inside the collision distance 2r.
+
+    For every neighbour edge (n, j) at a predicted frame t: relu(min(d*_nj, 2r) - d_nj)^2, with
+    d* the ground-truth distance and d the predicted one, summed and divided by the number of
+    predicted coordinates, so that it is in the units of l_traj (a mean squared error, px^2).
+    The ground truth scores 0, so the loss never pulls a prediction away from the data: it only
+    penalises coming closer than the real pedestrian did, e.g. walking into a neighbour that
+    the real one avoided. ``collision_distance`` holds 2r per ``batch.scene_names`` entry, px.
+    """
+    return _intrusion(pred, batch, collision_distance, obs_len).square().sum() / pred.numel()
+
+
+def mean_intrusion(
+    pred: torch.Tensor, batch: WindowBatch, collision_distance: torch.Tensor, obs_len: int = 8
+) -> float:
+    """Summed intrusion depth per predicted frame of an agent, px (the selection counterpart
+    of `intrusion_loss`, in the units of ADE)."""
+    return float(_intrusion(pred, batch, collision_distance, obs_len).sum()) / pred[..., 0].numel()
+
+
 def stage_forces(stage: str) -> Forces:
     """Forces active in a stage."""
     return Forces(collision=False, environment=False) if stage == "goal" else Forces()
@@ -138,9 +181,27 @@ def stage_forces(stage: str) -> Forces:
 @torch.no_grad()
 def validate(model: NSPModel, batch: WindowBatch, stage: str, fields) -> tuple[float, float]:
     """Deterministic rollout with ground-truth goals and test-time neighbour rules."""
+    ade, fde, _ = validate_with_intrusion(model, batch, stage, fields, None)
+    return ade, fde
+
+
+@torch.no_grad()
+def validate_with_intrusion(
+    model: NSPModel,
+    batch: WindowBatch,
+    stage: str,
+    fields,
+    collision_distance: torch.Tensor | None,
+) -> tuple[float, float, float]:
+    """(ADE, FDE, mean intrusion) of a deterministic rollout with ground-truth goals and
+    test-time neighbour rules; the intrusion is 0 without ``collision_distance``."""
     model.eval()
     pred = rollout_windows(model, batch, forces=stage_forces(stage), fields=fields)
-    return displacement_errors(pred, batch.positions[:, model.config.obs_len :])
+    obs = model.config.obs_len
+    ade, fde = displacement_errors(pred, batch.positions[:, obs:])
+    if collision_distance is None:
+        return ade, fde, 0.0
+    return ade, fde, mean_intrusion(pred, batch, collision_distance, obs)
 
 
 def train_stage(
@@ -153,10 +214,31 @@ def train_stage(
     resume: bool = True,
     card: dict | None = None,
     val_fields: dict[int, ObstacleField] | None = None,
+    collision_distance: dict[str, float] | None = None,
 ) -> dict:
-    """Run one stage; returns its summary (best epoch and validation ADE/FDE)."""
+    """Run one stage; returns its summary (best epoch and validation ADE/FDE).
+
+    ``collision_distance`` maps scene names to 2r in px; it is needed when
+    ``config.collision_weight`` > 0 (stage 2). The best epoch minimises validation ADE +
+    collision_weight x mean intrusion (plain validation ADE at the default weight 0).
+    """
     if config.stage not in STAGES:
         raise ValueError(f"stage must be one of {STAGES}, got {config.stage!r}")
+    weight = config.collision_weight if config.stage == "collision" else 0.0
+    if weight < 0:
+        raise ValueError(f"collision_weight must be >= 0, got {weight}")
+    if weight > 0 and collision_distance is None:
+        raise ValueError("collision_weight > 0 needs collision_distance (2r per scene, px)")
+
+    def distances(batch: WindowBatch) -> torch.Tensor | None:
+        if weight == 0:
+            return None
+        missing = sorted(set(batch.scene_names) - set(collision_distance))
+        if missing:
+            raise ValueError(f"collision_distance lacks the scenes {missing}")
+        return torch.tensor([collision_distance[n] for n in batch.scene_names])
+
+    train_distance, val_distance = distances(train), distances(val)
     out_dir.mkdir(parents=True, exist_ok=True)
     last, best_path, log_path = (
         out_dir / "last.pt",
@@ -183,7 +265,8 @@ def train_stage(
                 {"params": [model.k_env], "lr": config.k_env_lr},
             ]
         )
-    start_epoch, best = 0, {"val_ade": math.inf, "val_fde": math.inf, "epoch": -1}
+    start_epoch = 0
+    best = {"val_ade": math.inf, "val_fde": math.inf, "val_score": math.inf, "epoch": -1}
     state = resume_state(last) if resume else None
     if state is not None:
         model.load_state_dict(state["model"])
@@ -204,6 +287,10 @@ def train_stage(
         for batch in bar:
             pred = rollout_windows(model, batch, forces=forces, fields=fields, teacher_forced=True)
             loss = torch.nn.functional.mse_loss(pred, batch.positions[:, model.config.obs_len :])
+            if weight > 0:
+                loss = loss + weight * intrusion_loss(
+                    pred, batch, train_distance, model.config.obs_len
+                )
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -211,19 +298,23 @@ def train_stage(
                 model.k_env.clamp_(min=0.0)  # a repulsion strength: project onto k_env >= 0
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{losses[-1]:.2f}")
-        val_ade, val_fde = validate(model, val, config.stage, val_fields or fields)
+        val_ade, val_fde, val_intrusion = validate_with_intrusion(
+            model, val, config.stage, val_fields or fields, val_distance
+        )
+        score = val_ade + weight * val_intrusion
         row = {
             "epoch": epoch,
             "train_loss": sum(losses) / len(losses),
             "val_ade_px": val_ade,
             "val_fde_px": val_fde,
+            **({"val_intrusion_px": val_intrusion} if weight > 0 else {}),
             "k_env": float(model.k_env),
             "wall_s": round(time.perf_counter() - started, 1),
         }
         print(json.dumps(row))
         append_csv_row(log_path, row)
-        if val_ade < best["val_ade"]:
-            best = {"val_ade": val_ade, "val_fde": val_fde, "epoch": epoch}
+        if score < best.get("val_score", best["val_ade"]):
+            best = {"val_ade": val_ade, "val_fde": val_fde, "val_score": score, "epoch": epoch}
             save_nsp(best_path, model, card={**(card or {}), "stage": config.stage, **best})
         state = {
             "model": model.state_dict(),
