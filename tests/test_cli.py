@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from nsp_env.cli import main
+from nsp_env.models.checkpoint import load_nsp
 
 SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export", "density", "benchmark"]
 
@@ -91,6 +92,38 @@ def test_train_evaluate_export_smoke(tmp_path: Path, data_root: Path) -> None:
     rows = {r["method"]: r for r in json.loads(result.stdout)["rows"]}
     assert "NSP-SFM deterministic" in rows and "NSP-SFM ultra-sampling (oracle)" in rows
     assert all(torch.isfinite(torch.tensor([r["ade"], r["fde"]])).all() for r in rows.values())
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_train_eth_ucy_fold_smoke(tmp_path: Path, data_root: Path) -> None:
+    """One epoch per stage on ~60 pedestrians of the zara1 fold, with the intrusion loss."""
+    run = tmp_path / "run"
+    common = ["--dataset", "eth_ucy", "--fold", "zara1", "--out", str(run)]
+    common += ["--data", str(data_root), "--epochs", "1", "--limit-agents", "60"]
+    for stage in ("goal", "collision", "cvae"):
+        extra = ["--collision-weight", "1"] if stage == "collision" else []
+        result = run_cli("train", "--stage", stage, *common, *extra)
+        assert result.returncode == 0, result.stderr[-2000:]
+    card = json.loads((run / "run.json").read_text())
+    assert card["dataset"] == "eth_ucy" and card["fold"] == "zara1"
+    assert "val_intrusion_px" in (run / "collision" / "log.csv").read_text()
+    model, cvae, _ = load_nsp(run / "cvae" / "best.safetensors")
+    assert model.config.dataset == "zara1" and model.config.tau_b == 1.6  # spec 9.6, ZARA1
+    assert cvae is not None
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--dataset", "eth_ucy"], "needs a fold"),
+        (["--dataset", "sdd", "--fold", "zara1"], "--fold is for eth_ucy"),
+    ],
+)
+def test_train_dataset_and_fold_must_agree(tmp_path: Path, args, message: str) -> None:
+    result = run_cli("train", *args, "--out", str(tmp_path / "run"))
+    assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "run").exists()
 
 
 def test_evaluate_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
