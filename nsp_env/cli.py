@@ -210,6 +210,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-agents", type=_positive_int, default=None, help="agents per update")
     p.add_argument("--max-minutes", type=float, default=None, help="wall-time budget per stage")
     p.add_argument(
+        "--goal-model",
+        choices=["cvae", "unet"],
+        default="cvae",
+        help="--stage goals: the endpoint CVAE (run/goals) or the U-Net Goal Sampling Network "
+        "(run/goals_unet)",
+    )
+    p.add_argument(
         "--collision-weight",
         type=float,
         default=None,
@@ -244,6 +251,7 @@ def _run_train(args: argparse.Namespace) -> int:
         dataset=args.dataset,
         fold=args.fold,
         collision_weight=args.collision_weight,
+        goal_model=args.goal_model,
     )
     return 0
 
@@ -293,10 +301,16 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--goals",
-        choices=["ynet", "gt"],
+        choices=["ynet", "gt", "sampler"],
         default=None,
-        help="goal source: ynet (default for sdd, the paper's protocol) or gt (the only one for "
-        "trajnet and eth_ucy)",
+        help="goal source: ynet (default for sdd, the paper's protocol), gt (a diagnostic; the "
+        "default for trajnet and eth_ucy) or sampler (20 goals from --goal-sampler)",
+    )
+    p.add_argument(
+        "--goal-sampler",
+        default=None,
+        help="goal-sampler checkpoint for --goals sampler (name or path; default goals_sdd, "
+        "or goals_eth_ucy_<fold>; with --fold all, a pattern containing {fold})",
     )
     p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
     p.add_argument(
@@ -360,6 +374,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
             raise ValueError(f"argument --fold: only for --dataset eth_ucy, not {args.dataset}")
         folds = [None]
     goals = args.goals or ("ynet" if args.dataset == "sdd" else "gt")
+    if goals == "sampler" and args.dataset == "trajnet":
+        raise ValueError("argument --goals: sampler is for --dataset sdd and eth_ucy")
     if goals == "ynet" and args.dataset != "sdd":
         raise ValueError(
             f"argument --goals: no Y-net goals exist for {args.dataset} (only for the NSP SDD "
@@ -427,6 +443,10 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from nsp_env.training.data import sdd_fields
 
     test = subset(load_nsp_split(args.data, "test"))
+    sampled, notes = None, [PAPER_SDD_NOTE]
+    if goals == "sampler":
+        sampled, note = _sampled_goals(args, test, "sdd", args.goal_sampler or "goals_sdd")
+        notes.append(note)
     rows = evaluate_sdd(
         test,
         sdd_fields(test, args.data),
@@ -435,6 +455,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         cvae,
         goal_source=goals,
         seed=args.seed,
+        goals=sampled,
     )
     if args.json:
         print(
@@ -451,12 +472,16 @@ def _run_evaluate(args: argparse.Namespace) -> int:
             )
         )
     else:
-        what = "best of 20 Y-net goals" if goals == "ynet" else "ground-truth goal (diagnostic)"
+        what = {
+            "ynet": "best of 20 Y-net goals",
+            "gt": "ground-truth goal (diagnostic)",
+            "sampler": "best of 20 goals from our goal sampler",
+        }[goals]
         print(
             format_table(
                 rows,
                 f"NSP SDD test windows ({test.num_agents} pedestrians), {what}, checkpoint {name}",
-                [PAPER_SDD_NOTE],
+                notes,
             )
         )
     return 0
@@ -491,8 +516,21 @@ def _evaluate_eth_ucy(
         batch, fields = load_eth_ucy_test(fold, args.data)
         batch = subset(batch)
         start = time.perf_counter()
+        sampled, notes = None, []
+        if args.goals == "sampler":
+            pattern = args.goal_sampler or "goals_eth_ucy_{fold}"
+            sampled, note = _sampled_goals(args, batch, "eth_ucy", pattern.format(fold=fold))
+            notes.append(note)
         rows = evaluate_eth_ucy(
-            batch, fields, model, goal_model, cvae, fold=fold, root=args.data, seed=args.seed
+            batch,
+            fields,
+            model,
+            goal_model,
+            cvae,
+            fold=fold,
+            root=args.data,
+            seed=args.seed,
+            goals=sampled,
         )
         wall = time.perf_counter() - start
         per_fold[fold] = rows
@@ -505,6 +543,8 @@ def _evaluate_eth_ucy(
         }
         if not args.json:
             print(format_eth_ucy_table(rows, fold, batch.num_agents, name))
+            for note in notes:
+                print(f"\n{note}")
             print(f"({wall:.1f} s)\n", flush=True)
         del batch, fields, model, cvae, goal_model  # the univ fold alone holds ~1 GB of edges
     average = average_over_folds(per_fold) if len(folds) > 1 else None
@@ -526,6 +566,24 @@ def _evaluate_eth_ucy(
     return 0
 
 
+def _sampled_goals(args: argparse.Namespace, batch, prefix: str, sampler_name: str):
+    """20 goals per pedestrian from a goal sampler, and a note comparing their best-of-20 goal
+    error with the Y-net goals' (when the windows carry them)."""
+    from nsp_env.goals import GoalSampler, best_of_k_goal_error
+    from nsp_env.goals.training import K_GOALS, scenes_of
+
+    sampler = GoalSampler.from_checkpoint(sampler_name, scenes_of(batch, prefix, args.data))
+    generator = torch.Generator().manual_seed(args.seed)
+    goals = sampler.sample(batch.positions[:, :8], batch.scene_index, K_GOALS, generator)
+    error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
+    units = "px"
+    note = f"Goal sampler {sampler_name}: best-of-{K_GOALS} goal error {error:.2f} {units}"
+    if batch.goals_ynet is not None:
+        ynet = float(best_of_k_goal_error(batch.goals_ynet, batch.goals_oracle).mean())
+        note += f" (Y-net's precomputed goals: {ynet:.2f} {units})"
+    return goals, note + "."
+
+
 def _add_export(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export",
@@ -535,6 +593,13 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--run", type=Path, default=Path("runs/sdd"), help="training run folder")
     p.add_argument("--name", default="sdd", help="name of the shipped checkpoint")
+    p.add_argument(
+        "--stage",
+        choices=["nsp", "goals", "goals_unet"],
+        default="nsp",
+        help="nsp: the run's NSP model (default); goals / goals_unet: its goal sampler "
+        "(run/goals: endpoint CVAE, run/goals_unet: U-Net)",
+    )
     p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
     p.set_defaults(func=_run_export)
 
@@ -542,6 +607,11 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 def _run_export(args: argparse.Namespace) -> int:
     from nsp_env.training.export import export_checkpoint
 
+    if args.stage != "nsp":
+        from nsp_env.training.export import export_goal_sampler
+
+        print(f"wrote {export_goal_sampler(args.run, args.name, args.data, stage=args.stage)}")
+        return 0
     print(f"wrote {export_checkpoint(args.run, args.name, args.data)}")
     return 0
 

@@ -113,6 +113,35 @@ def test_train_eth_ucy_fold_smoke(tmp_path: Path, data_root: Path) -> None:
     assert cvae is not None
 
 
+@pytest.mark.data
+@pytest.mark.slow
+@pytest.mark.parametrize("goal_model", ["cvae", "unet"])
+def test_train_goal_sampler_and_evaluate_with_it(
+    tmp_path: Path, data_root: Path, goal_model: str
+) -> None:
+    """`train --stage goals` for one epoch on ~60 pedestrians, then NSP with its 20 goals."""
+    run = tmp_path / "run"
+    result = run_cli(
+        "train", "--stage", "goals", "--goal-model", goal_model, "--out", str(run),
+        "--data", str(data_root), "--epochs", "1", "--limit-agents", "60",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    stage = "goals" if goal_model == "cvae" else "goals_unet"
+    sampler = run / stage / "best.safetensors"
+    assert sampler.exists() and (run / stage / "log.csv").exists()
+    result = run_cli(
+        "evaluate", "--goals", "sampler", "--goal-sampler", str(sampler), "--data",
+        str(data_root), "--subset", "40",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "ours 20" in result.stdout and "best-of-20 goal error" in result.stdout
+
+
+def test_evaluate_sampler_goals_refused_for_trajnet() -> None:
+    result = run_cli("evaluate", "--dataset", "trajnet", "--goals", "sampler")
+    assert result.returncode == 2 and "sampler is for --dataset sdd and eth_ucy" in result.stderr
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -125,3 +125,15 @@ def test_positive_weight_needs_the_collision_distances(tmp_path) -> None:
             StageConfig(stage="collision", collision_weight=-1.0),
             tmp_path,
         )
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_k_probe_smoke(data_root) -> None:
+    """The k probe behind docs/nsp.md's table runs and ranks ADE by k on a few windows."""
+    from nsp_env.experiments.k_probe import probe
+
+    rows = probe("sdd", [0.01, 50.0], agents=60)
+    by_k = {r["k"]: r for r in rows}
+    assert by_k["ground truth"]["val_ade_px"] == 0.0
+    assert by_k["50"]["val_ade_px"] > by_k["0.01"]["val_ade_px"]

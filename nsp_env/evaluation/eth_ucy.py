@@ -161,11 +161,14 @@ def evaluate_eth_ucy(
     root: str | os.PathLike | None = None,
     seed: int = 0,
     ultra_candidates: int = 15,
+    goals: Tensor | None = None,
+    goals_label: str = "ours 20",
 ) -> list[Row]:
     """Every method on ETH/UCY windows in map pixels, scored in **metres** (rows in the paper's
-    order, goals "GT"). ``fold`` picks the paper's numbers (inferred from the scenes when
+    order, goals "GT", or ``goals`` ``[K, A, 2]`` px from a goal sampler, labelled
+    ``goals_label``). ``fold`` picks the paper's numbers (inferred from the scenes when
     None); the social-force baselines use ``model``'s config, else the fold's (spec 9.6)."""
-    if goal_source != "gt":
+    if goals is None and goal_source != "gt":
         raise ValueError(
             "ETH/UCY has no Y-net goals in this project (none were released); only the "
             "ground-truth goal can be evaluated (--goals gt)"
@@ -186,8 +189,8 @@ def evaluate_eth_ucy(
         model,
         goal_model,
         cvae,
-        batch_px.goals_oracle[None],
-        "GT",
+        batch_px.goals_oracle[None] if goals is None else goals,
+        "GT" if goals is None else goals_label,
         [metre_scoring(batch_px, fold, root)],
         config,
         seed,

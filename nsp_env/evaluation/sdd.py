@@ -82,11 +82,17 @@ def evaluate_sdd(
     goal_source: str = "ynet",
     seed: int = 0,
     ultra_candidates: int = 15,
+    goals: Tensor | None = None,
+    goals_label: str = "ours 20",
 ) -> list[Row]:
-    """Every method on ``batch`` with the given goal source; rows in the paper's order."""
+    """Every method on ``batch`` with the given goal source; rows in the paper's order.
+    ``goals`` ``[K, A, 2]`` (e.g. from a `nsp_env.goals.GoalSampler`) replace the source, and
+    are labelled ``goals_label``."""
     config = model.config if model is not None else NSPConfig.for_dataset("sdd")
-    goals = goal_samples(batch, goal_source)
-    label = "Y-net 20" if goal_source == "ynet" else "GT"
+    if goals is None:
+        goals = goal_samples(batch, goal_source)
+        goals_label = "Y-net 20" if goal_source == "ynet" else "GT"
+    label = goals_label
     return evaluate_methods(
         batch,
         fields,

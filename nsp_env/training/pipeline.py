@@ -65,6 +65,7 @@ def run_training(
     dataset: str = "sdd",
     fold: str | None = None,
     collision_weight: float | None = None,
+    goal_model: str = "cvae",
 ) -> None:
     """Train the requested stage(s) of NSP-SFM into ``out``: on the NSP SDD windows, or on one
     ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold."""
@@ -87,6 +88,22 @@ def run_training(
         "val_videos": list(val.scene_names),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
+    if stage == "goals":
+        _train_goal_sampler(
+            out,
+            dataset,
+            root,
+            train,
+            val,
+            run_info,
+            epochs,
+            lr,
+            max_minutes,
+            seed,
+            resume,
+            goal_model,
+        )
+        return
     atomic_write_text(out / "run.json", json.dumps(run_info, indent=2))
     model = NSPModel(NSPConfig.for_dataset(fold or dataset))
     for name in stages:
@@ -138,3 +155,58 @@ def run_training(
         )
         if math.isinf(best["val_ade"]):
             raise RuntimeError(f"stage {name} produced no checkpoint")
+
+
+def _train_goal_sampler(
+    out: Path,
+    dataset: str,
+    root: str | os.PathLike | None,
+    train,
+    val,
+    run_info: dict,
+    epochs: int | None,
+    lr: float | None,
+    max_minutes: float | None,
+    seed: int,
+    resume: bool,
+    goal_model: str = "cvae",
+) -> None:
+    """``--stage goals``: the endpoint CVAE into ``out/goals`` or the U-Net into
+    ``out/goals_unet`` (each with its own run.json)."""
+    from nsp_env.goals.training import (
+        GOAL_TRAIN_DEFAULTS,
+        goal_model_config,
+        scenes_of,
+        train_goal_sampler,
+    )
+
+    base = GOAL_TRAIN_DEFAULTS[goal_model]
+    config = dataclasses.replace(
+        base,
+        epochs=epochs or base.epochs,
+        lr=lr or base.lr,
+        max_minutes=max_minutes if max_minutes is not None else base.max_minutes,
+        seed=seed,
+    )
+    stage_dir = out / ("goals" if goal_model == "cvae" else "goals_unet")
+    stage_dir.mkdir(parents=True, exist_ok=True)
+    command = f"nsp-env train --stage goals --goal-model {goal_model}"
+    info = {**run_info, "command": command, "config": vars(config)}
+    atomic_write_text(stage_dir / "run.json", json.dumps(info, indent=2, default=str))
+    prefix = "sdd" if dataset == "sdd" else "eth_ucy"
+    started = time.perf_counter()
+    summary = train_goal_sampler(
+        stage_dir,
+        train,
+        val,
+        scenes_of(train, prefix, root),
+        scenes_of(val, prefix, root),
+        config,
+        goal_model_config(goal_model),
+        resume=resume,
+        card={"data": describe_data(dataset, run_info.get("fold")), **run_info},
+    )
+    print(
+        f"goal sampler: best epoch {summary['epoch']}, validation best-of-20 goal error "
+        f"{summary['val_goal_error_px']:.2f} px ({(time.perf_counter() - started) / 60:.1f} min)"
+    )

@@ -1,0 +1,183 @@
+"""The endpoint CVAE goal sampler: p_T given the observed history and a local terrain patch.
+
+A conditional VAE on the destination alone (in the spirit of PECNet's endpoint VAE), the light
+alternative to the paper's U-Net Goal Sampling Network (spec 5). Everything is in a pedestrian's
+own frame: the origin is its last observed position p_7 and lengths are divided by
+``length_scale_px``.
+
+* condition c = [MLP(history offsets p_t - p_7, t < 7), CNN(terrain patch around p_7)]
+* encoder q(z | c, p_T - p_7) = N(mu, diag(sigma^2)), prior N(0, I), z of ``latent_dim``
+* decoder p_T - p_7 = MLP(c, z)
+* loss ||p_T_hat - p_T||^2 / (2 recon_sigma^2) + KL(q || N(0, I))
+* sampling: z ~ N(0, sample_sigma^2 I); ``sample_sigma`` is chosen on the validation split
+  (best-of-K goal error), the truncation trick of PECNet in its simplest form.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from nsp_env.goals.frames import heading_frames, own_frame
+from nsp_env.goals.terrain_patches import PATCH_CHANNELS
+from nsp_env.goals.walkable import prefer_walkable
+
+FORMAT = "nsp-env/goal-sampler-endpoint-cvae"
+SCHEMA_VERSION = 1
+#: Candidates drawn per goal kept: the walkable ones among 2K draws are kept first.
+CANDIDATE_FACTOR = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class EndpointCVAEConfig:
+    """Sizes and scales of the endpoint CVAE.
+
+    Attributes:
+        obs_len, pred_len: observed frames (8) and frames to the goal (12).
+        length_scale_px: positions are divided by this before entering the networks, px.
+        cell_px, patch_cells: terrain patch: cell side (px) and cells per side.
+        hidden_dim, latent_dim: MLP width and size of z.
+        recon_sigma_px: sigma of the Gaussian likelihood of p_T, px (weighs l_recon vs KL).
+        sample_sigma: standard deviation of z at sampling time.
+    """
+
+    obs_len: int = 8
+    pred_len: int = 12
+    length_scale_px: float = 100.0
+    cell_px: float = 16.0
+    patch_cells: int = 40
+    hidden_dim: int = 256
+    latent_dim: int = 16
+    recon_sigma_px: float = 2.0
+    sample_sigma: float = 1.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EndpointCVAEConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown EndpointCVAEConfig fields {unknown}")
+        return cls(**data)
+
+
+def _mlp(*dims: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if i < len(dims) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class EndpointCVAE(nn.Module):
+    """The networks; see the module docstring. Inputs are in the pedestrian's own frame."""
+
+    def __init__(self, config: EndpointCVAEConfig = EndpointCVAEConfig()) -> None:
+        super().__init__()
+        self.config = config
+        h, zdim = config.hidden_dim, config.latent_dim
+        self.history = _mlp(2 * (config.obs_len - 1), h, h)
+        self.terrain = nn.Sequential(
+            nn.Conv2d(PATCH_CHANNELS, 16, 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(16, 32, 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1),
+            nn.ReLU(),
+            nn.AdaptiveAvgPool2d(4),
+            nn.Flatten(),
+            nn.Linear(64 * 16, h),
+            nn.ReLU(),
+        )
+        self.encoder = _mlp(2 * h + 2, h, 2 * zdim)
+        self.decoder = _mlp(2 * h + zdim, h, h, 2)
+
+    def condition(self, offsets: Tensor, patches: Tensor) -> Tensor:
+        """c from history offsets ``[A, obs_len - 1, 2]`` (scaled) and patches."""
+        return torch.cat([self.history(offsets.flatten(1)), self.terrain(patches)], -1)
+
+    def forward(self, offsets: Tensor, patches: Tensor, goal: Tensor) -> tuple[Tensor, ...]:
+        """(reconstructed goal, mu, logvar); ``goal`` ``[A, 2]`` scaled, own frame."""
+        c = self.condition(offsets, patches)
+        mu, logvar = self.encoder(torch.cat([c, goal], -1)).chunk(2, -1)
+        z = mu + torch.randn_like(mu) * (0.5 * logvar).exp()
+        return self.decoder(torch.cat([c, z], -1)), mu, logvar
+
+    def loss(self, offsets: Tensor, patches: Tensor, goal: Tensor) -> Tensor:
+        """l_recon + KL, averaged over pedestrians."""
+        recon, mu, logvar = self(offsets, patches, goal)
+        sigma = self.config.recon_sigma_px / self.config.length_scale_px
+        l_recon = (recon - goal).square().sum(-1) / (2 * sigma**2)
+        kl = -0.5 * (1 + logvar - mu.square() - logvar.exp()).sum(-1)
+        return (l_recon + kl).mean()
+
+    def sample(
+        self,
+        offsets: Tensor,
+        patches: Tensor,
+        k: int,
+        generator: torch.Generator | None = None,
+        sigma: float | None = None,
+    ) -> Tensor:
+        """``[k, A, 2]`` goals (scaled, own frame) for z ~ N(0, sigma^2 I)."""
+        sigma = self.config.sample_sigma if sigma is None else sigma
+        c = self.condition(offsets, patches)
+        a = c.shape[0]
+        z = torch.randn(k, a, self.config.latent_dim, generator=generator, dtype=c.dtype) * sigma
+        return self.decoder(torch.cat([c.expand(k, -1, -1), z], -1))
+
+    # -- the goal-sampler interface (`GoalSampler`, the training loop): absolute pixels --------
+    def batch_loss(
+        self, context, history_px: Tensor, goal_px: Tensor, scene_index: Tensor, mirror: Tensor
+    ) -> Tensor:
+        """`loss` in each pedestrian's (randomly mirrored) own frame."""
+        scale = self.config.length_scale_px
+        frames = heading_frames(history_px, mirror)
+        offsets = own_frame(history_px, frames, scale)
+        last = history_px[:, -1]
+        patches = context.patches(scene_index, last, frames)
+        goal = torch.einsum("aji,aj->ai", frames, goal_px - last) / scale
+        return self.loss(offsets, patches, goal)
+
+    def draw(
+        self,
+        context,
+        history_px: Tensor,
+        scene_index: Tensor,
+        k: int,
+        generator: torch.Generator | None = None,
+        sigma: float | None = None,
+    ) -> Tensor:
+        """``[k, A, 2]`` goals: 2k draws of z, the walkable ones kept first."""
+        scale = self.config.length_scale_px
+        last = history_px[:, -1]
+        frames = heading_frames(history_px)
+        offsets = own_frame(history_px, frames, scale)
+        patches = context.patches(scene_index, last, frames)
+        draws = self.sample(offsets, patches, CANDIDATE_FACTOR * k, generator, sigma)
+        goals = last + torch.einsum("aij,kaj->kai", frames, draws) * scale
+        return prefer_walkable(goals, context.walkable(scene_index, goals), k)
+
+
+def save_endpoint_cvae(
+    path: str | os.PathLike, model: EndpointCVAE, card: dict[str, Any] | None = None
+) -> Path:
+    """Weights, config and model card in one safetensors file, written atomically."""
+    from nsp_env.goals.checkpoint import save_goal_sampler
+
+    return save_goal_sampler(path, model, card)
+
+
+def load_endpoint_cvae(path: str | os.PathLike) -> tuple[EndpointCVAE, dict[str, Any]]:
+    """(model in eval mode, model card). Raises `CheckpointError` naming the problem."""
+    from nsp_env.goals.checkpoint import load_goal_sampler
+
+    return load_goal_sampler(path, expected_format=FORMAT)

@@ -1,0 +1,95 @@
+"""`GoalSampler`: K goals per pedestrian from its observed history and its scene, batched,
+restricted to walkable cells, reproducible with a generator."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import Tensor
+
+from nsp_env.goals.endpoint_cvae import EndpointCVAE
+from nsp_env.goals.frames import heading_frames, own_frame
+from nsp_env.goals.terrain_patches import TerrainPatches
+from nsp_env.goals.unet import GoalUNet
+from nsp_env.goals.walkable import WalkableLookup
+from nsp_env.scenes.scene import Scene
+
+__all__ = ["GoalSampler", "best_of_k_goal_error", "heading_frames", "own_frame"]
+
+
+class GoalSampler:
+    """A trained goal model bound to the maps of the scenes it samples on.
+
+    Args:
+        model: the endpoint CVAE (`nsp_env.goals.endpoint_cvae`) or the U-Net
+            (`nsp_env.goals.unet`); either provides ``draw`` and ``batch_loss``.
+        scenes: the scenes, indexed like the ``scene_index`` passed to `sample`.
+    """
+
+    def __init__(
+        self, model: EndpointCVAE | GoalUNet, scenes: Sequence[Scene] | Mapping[int, Scene]
+    ):
+        self.model = model.eval()
+        cfg = model.config
+        self.patches = TerrainPatches(scenes, cfg.cell_px, cfg.patch_cells)
+        self.walkable = WalkableLookup(scenes)
+        self.card: dict = {}
+
+    @classmethod
+    def from_checkpoint(
+        cls, name_or_path: str | os.PathLike, scenes: Sequence[Scene] | Mapping[int, Scene]
+    ) -> GoalSampler:
+        """A shipped sampler by name (``"goals_sdd"``) or a ``.safetensors`` path."""
+        from nsp_env.goals.checkpoint import load_goal_sampler
+        from nsp_env.models.registry import resolve_checkpoint
+
+        model, card = load_goal_sampler(resolve_checkpoint(name_or_path))
+        sampler = cls(model, scenes)
+        sampler.card = card
+        return sampler
+
+    @torch.no_grad()
+    def sample(
+        self,
+        history_px: Tensor,
+        scene_index: Tensor,
+        k: int = 20,
+        generator: torch.Generator | None = None,
+        sigma: float | None = None,
+    ) -> Tensor:
+        """``[k, A, 2]`` absolute goals, px, for histories ``[A, obs_len, 2]`` (px)."""
+        cfg = self.model.config
+        if history_px.ndim != 3 or history_px.shape[1:] != (cfg.obs_len, 2):
+            raise ValueError(
+                f"history must be [A, {cfg.obs_len}, 2] positions in px, got "
+                f"{list(history_px.shape)}"
+            )
+        if not torch.isfinite(history_px).all():
+            raise ValueError("history holds NaN or infinite positions")
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        history_px = history_px.to(torch.float32)
+        return self.model.draw(self, history_px, scene_index, k, generator, sigma)
+
+
+def best_of_k_goal_error(goals: Tensor, truth: Tensor) -> Tensor:
+    """``[A]`` distance of the closest of ``goals`` ``[K, A, 2]`` to ``truth`` ``[A, 2]``."""
+    return torch.linalg.vector_norm(goals - truth[None], dim=-1).amin(0)
+
+
+def start_from_windows(
+    sampler: GoalSampler,
+    history_px: Tensor,
+    scene_index: Tensor,
+    generator: torch.Generator | None = None,
+) -> dict[str, Tensor]:
+    """Reset options that start a crowd from dataset windows: each pedestrian at its last
+    observed position, heading to one goal drawn by ``sampler`` (walkable where possible).
+
+    Use as ``env.reset(seed=s, options=start_from_windows(sampler, history, scene_index, g))``
+    with ``env``'s scene the windows' scene and ``n_agents`` = A.
+    """
+    goals = sampler.sample(history_px, scene_index, 1, generator)[0]
+    return {"positions_px": history_px[:, -1].clone(), "goals_px": goals}

@@ -1,0 +1,30 @@
+"""A crowd started from dataset-like windows heads to goals drawn by a goal sampler."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from nsp_env.env.parallel_env import CrowdEnv
+from nsp_env.goals import EndpointCVAE, GoalSampler
+from nsp_env.goals.sampler import start_from_windows
+from nsp_env.scenes import load_scene
+
+
+def test_env_starts_from_windows_with_sampled_goals() -> None:
+    scene = load_scene("plaza")
+    torch.manual_seed(0)
+    sampler = GoalSampler(EndpointCVAE(), [scene])
+    free = np.argwhere(~scene.obstacle_mask)[::997][:6]  # (row, col) of a few free pixels
+    last = torch.tensor(free[:, ::-1].copy(), dtype=torch.float32)  # (x, y)
+    history = last[:, None] - torch.tensor([6.0, 0.0]) * torch.arange(7, -1, -1)[None, :, None]
+    scene_index = torch.zeros(len(last), dtype=torch.int64)
+    options = start_from_windows(sampler, history, scene_index, torch.Generator().manual_seed(3))
+    again = start_from_windows(sampler, history, scene_index, torch.Generator().manual_seed(3))
+    assert torch.equal(options["goals_px"], again["goals_px"])
+    env = CrowdEnv("plaza", n_agents=len(last), crowd_model="sf25")
+    obs, _ = env.reset(seed=0, options=options)
+    assert len(obs) == len(last)
+    state = env.sim.state
+    assert torch.allclose(state.goal[0], options["goals_px"])
+    assert torch.allclose(state.position[0], history[:, -1])
