@@ -217,6 +217,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "(run/goals_unet)",
     )
     p.add_argument(
+        "--kl-weight",
+        type=float,
+        default=1.0,
+        help="stage cvae: lambda of the KL term of l_cvae (the paper's 1 collapses the "
+        "posterior with its 0.005 position scale; see docs/nsp.md)",
+    )
+    p.add_argument(
         "--collision-weight",
         type=float,
         default=None,
@@ -252,6 +259,7 @@ def _run_train(args: argparse.Namespace) -> int:
         fold=args.fold,
         collision_weight=args.collision_weight,
         goal_model=args.goal_model,
+        kl_weight=args.kl_weight,
     )
     return 0
 

@@ -59,8 +59,16 @@ def train_cvae(
     resume: bool = True,
     batch_size: int = 1024,
     max_minutes: float = 20.0,
+    kl_weight: float = 1.0,
 ) -> dict:
-    """Train the CVAE on top of ``out/collision/best.safetensors``; writes ``out/cvae/``."""
+    """Train the CVAE on top of ``out/collision/best.safetensors``; writes ``out/cvae/``.
+
+    ``kl_weight`` is lambda of l_cvae (the paper: 1). With the 0.005 position scale the
+    reconstruction term is ~1e-4 per sample, so at lambda = 1 the KL term wins and the posterior
+    collapses (alpha-tilde barely depends on z); docs/nsp.md gives the measured effect.
+    """
+    if kl_weight < 0:
+        raise ValueError(f"kl_weight must be >= 0, got {kl_weight}")
     source = out / "collision" / "best.safetensors"
     if not source.exists():
         raise FileNotFoundError(f"{source} is missing: run `nsp-env train --stage collision` first")
@@ -99,7 +107,7 @@ def train_cvae(
         order = torch.randperm(len(a_train), generator=generator)
         losses = []
         for rows in tqdm(order.split(batch_size), desc=f"cvae epoch {epoch + 1}/{epochs}"):
-            loss = _loss(cvae, h_train[rows], a_train[rows])
+            loss = _loss(cvae, h_train[rows], a_train[rows], kl_weight)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -107,7 +115,7 @@ def train_cvae(
         cvae.eval()
         with torch.no_grad():
             torch.manual_seed(seed)
-            val_loss = float(_loss(cvae, h_val, a_val))
+            val_loss = float(_loss(cvae, h_val, a_val, kl_weight))
         row = {
             "epoch": epoch,
             "train_loss": sum(losses) / len(losses),
@@ -118,7 +126,12 @@ def train_cvae(
         append_csv_row(log_path, row)
         if val_loss < best["val_loss"]:
             best = {"val_loss": val_loss, "epoch": epoch}
-            save_nsp(best_path, model, cvae, card={**card, "stage": "cvae", "cvae": best})
+            save_nsp(
+                best_path,
+                model,
+                cvae,
+                card={**card, "stage": "cvae", "cvae": {**best, "kl_weight": kl_weight}},
+            )
         state = {
             "cvae": cvae.state_dict(),
             "optimiser": optimiser.state_dict(),

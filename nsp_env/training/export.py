@@ -16,6 +16,7 @@ from nsp_env.io import atomic_write_text
 from nsp_env.models.checkpoint import load_nsp, save_nsp
 from nsp_env.models.registry import CHECKPOINT_DIR, resolve_checkpoint
 from nsp_env.training.data import first_windows, load_eth_ucy, load_sdd, sdd_fields
+from nsp_env.training.pipeline import describe_data
 from nsp_env.training.trainer import validate
 
 #: Pedestrians (whole windows) of the NSP test set in the model card's golden subset.
@@ -166,61 +167,109 @@ def export_goal_sampler(
     out_dir: Path = CHECKPOINT_DIR,
     stage: str = "goals",
 ) -> Path:
-    """Ship ``run/<stage>/best.safetensors`` (SDD; stage "goals" or "goals_unet") with its
-    validation and test best-of-20 goal errors, and NSP-SFM (the shipped ``sdd`` model) driven
-    by its goals on the test windows."""
+    """Ship ``run/<stage>/best.safetensors`` (stage "goals" or "goals_unet") with its
+    validation and test best-of-20 goal errors, and NSP-SFM (the shipped ``sdd`` model, or the
+    fold's ``eth_ucy_<fold>``) driven by its goals on the test windows."""
+    from nsp_env.evaluation.eth_ucy import pixels_to_metres
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
     from nsp_env.goals.checkpoint import load_goal_sampler, save_goal_sampler
     from nsp_env.goals.training import K_GOALS, VALIDATION_SEED, goal_error, scenes_of
     from nsp_env.goals.unet import GoalUNet
 
+    info_path = run / stage / "run.json"
+    info = json.loads(info_path.read_text()) if info_path.exists() else {}
+    dataset, fold = info.get("dataset", "sdd"), info.get("fold")
     model, card = load_goal_sampler(run / stage / "best.safetensors")
     kind = "U-Net Goal Sampling Network" if isinstance(model, GoalUNet) else "endpoint CVAE"
-    data = load_sdd(root)
+    prefix = "sdd" if dataset == "sdd" else "eth_ucy"
+    data = load_sdd(root) if dataset == "sdd" else load_eth_ucy(fold, root)
     (val, _), (test, test_fields) = data["val"], data["test"]
-    val_error = goal_error(GoalSampler(model, scenes_of(val, "sdd", root)), val)
-    sampler = GoalSampler(model, scenes_of(test, "sdd", root))
+    val_error = goal_error(GoalSampler(model, scenes_of(val, prefix, root)), val)
+    sampler = GoalSampler(model, scenes_of(test, prefix, root))
     generator = torch.Generator().manual_seed(VALIDATION_SEED)
     goals = sampler.sample(test.positions[:, :8], test.scene_index, K_GOALS, generator)
-    test_error = float(best_of_k_goal_error(goals, test.goals_oracle).mean())
-    ynet_error = float(best_of_k_goal_error(test.goals_ynet, test.goals_oracle).mean())
-    nsp, _, _ = load_nsp(resolve_checkpoint("sdd"))
-    rows = evaluate_sdd(test, test_fields, nsp, None, None, goals=goals)
-    log = _stage_log(run, stage)
+    errors = {"test_best_of_20_goal_error_px": best_of_k_goal_error(goals, test.goals_oracle)}
+    lines = [
+        f"| validation (selection) | {val_error:.2f} px |",
+        f"| **test** | **{float(errors['test_best_of_20_goal_error_px'].mean()):.2f} px** |",
+    ]
+    if dataset == "sdd":
+        ynet = best_of_k_goal_error(test.goals_ynet, test.goals_oracle)
+        errors["test_ynet_best_of_20_goal_error_px"] = ynet
+        lines.append(f"| test, Y-net's precomputed goals | {float(ynet.mean()):.2f} px |")
+        nsp, _, _ = load_nsp(resolve_checkpoint("sdd"))
+        rows = evaluate_sdd(test, test_fields, nsp, None, None, goals=goals)
+        table = format_table(
+            rows, "NSP SDD test, shipped `sdd` model, best of 20 goals from this sampler"
+        )
+        split = {
+            "train": "NSP train windows minus the validation videos",
+            "validation": list(val.scene_names),
+            "test": f"NSP test windows ({test.num_agents} pedestrians)",
+        }
+    else:
+        goals_m = pixels_to_metres(goals[:, :, None], test, root)[:, :, 0]
+        truth_m = pixels_to_metres(test.goals_oracle[:, None], test, root)[:, 0]
+        metres = best_of_k_goal_error(goals_m, truth_m)
+        errors["test_best_of_20_goal_error_m"] = metres
+        lines.append(f"| **test, metres** | **{float(metres.mean()):.3f} m** |")
+        # Only NSP-SFM deterministic and the straight line: every method costs 20 rollouts
+        # here, and the univ fold alone takes ~30 s per rollout on one thread.
+        nsp, _, _ = load_nsp(resolve_checkpoint(f"eth_ucy_{fold}"))
+        rows = _eth_ucy_rows_with_goals(nsp, test, test_fields, goals, fold, root)
+        table = format_table(
+            rows,
+            f"ETH/UCY {fold} test ({test.num_agents} pedestrian-windows, metres), shipped "
+            f"`eth_ucy_{fold}`, best of 20 goals from this sampler",
+        )
+        split = {
+            "train": f"eth_ucy/sgan/{fold}/train (windows every 4 frames)",
+            "validation": f"eth_ucy/sgan/{fold}/val (windows every 4 frames)",
+            "test": f"eth_ucy/sgan/{fold}/test ({test.num_agents} pedestrian-windows)",
+        }
+    goal_model = "unet" if isinstance(model, GoalUNet) else "cvae"
+    where = "" if dataset == "sdd" else f" --dataset eth_ucy --fold {fold}"
     card = {
         **card,
         "name": name,
         "model": kind,
         "parameters": sum(p.numel() for p in model.parameters()),
-        "data": "SDD, the NSP paper's 20-frame windows (sdd/nsp/*.pickle) and Y-net's maps",
-        "split": {
-            "train": "NSP train windows minus the validation videos",
-            "validation": list(val.scene_names),
-            "test": f"NSP test windows ({test.num_agents} pedestrians)",
-        },
-        "command": f"nsp-env train --stage goals --goal-model "
-        f"{'unet' if isinstance(model, GoalUNet) else 'cvae'} --out {run} && "
-        f"nsp-env export --run {run} --stage {stage} --name {name}",
-        "training": log,
+        "data": describe_data(dataset, fold),
+        "split": split,
+        "command": f"nsp-env train --stage goals --goal-model {goal_model}{where} --out {run} "
+        f"&& nsp-env export --run {run} --stage {stage} --name {name}",
+        "training": _stage_log(run, stage),
         "validation_best_of_20_goal_error_px": val_error,
-        "test_best_of_20_goal_error_px": test_error,
-        "test_ynet_best_of_20_goal_error_px": ynet_error,
+        **{k: float(v.mean()) for k, v in errors.items()},
         "test_nsp_with_these_goals": [dataclasses.asdict(r) for r in rows],
         "exported": time.strftime("%Y-%m-%d"),
     }
     target = save_goal_sampler(out_dir / f"{name}.safetensors", model, card=card)
     summary = {k: v for k, v in card.items() if not k.startswith("test_nsp")}
-    table = format_table(
-        rows, "NSP SDD test, shipped `sdd` model, best of 20 goals from this sampler"
-    )
     atomic_write_text(
         out_dir / f"{name}.md",
         f"# Model card: `{name}`\n\nGoal sampler ({kind}) trained by this project's own "
         "code; see docs/goals.md.\n\n"
-        f"| split | best-of-{K_GOALS} goal error px |\n| --- | --- |\n"
-        f"| validation (selection) | {val_error:.2f} |\n| **test** | **{test_error:.2f}** |\n"
-        f"| test, Y-net's precomputed goals | {ynet_error:.2f} |\n\n"
+        f"| split | best-of-{K_GOALS} goal error |\n| --- | --- |\n" + "\n".join(lines) + "\n\n"
         f"```json\n{json.dumps(summary, indent=2)}\n```\n\n"
         f"{table}\n",
     )
     return target
+
+
+@torch.no_grad()
+def _eth_ucy_rows_with_goals(nsp, test, fields, goals, fold: str, root) -> list:
+    """Straight line to the goal and NSP-SFM deterministic, best of the K ``goals``, metres."""
+    from nsp_env.evaluation.eth_ucy import metre_scoring
+    from nsp_env.evaluation.scoring import score
+    from nsp_env.models.window_rollout import rollout_windows
+
+    scoring = metre_scoring(test, fold, root)
+    obs = test.positions[:, 7:8]
+    frac = torch.arange(1, 13, dtype=torch.float32).view(1, 1, 12, 1) / 12
+    line = obs[None] + (goals[:, :, None] - obs[None]) * frac
+    nsp_samples = torch.stack([rollout_windows(nsp, test, g, fields=fields) for g in goals])
+    return [
+        score("straight line to goal", "ours 20", line, test, scoring),
+        score("NSP-SFM deterministic", "ours 20", nsp_samples, test, scoring),
+    ]

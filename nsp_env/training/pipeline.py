@@ -66,6 +66,7 @@ def run_training(
     fold: str | None = None,
     collision_weight: float | None = None,
     goal_model: str = "cvae",
+    kl_weight: float = 1.0,
 ) -> None:
     """Train the requested stage(s) of NSP-SFM into ``out``: on the NSP SDD windows, or on one
     ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold."""
@@ -112,7 +113,14 @@ def run_training(
 
             budget = CVAE_MAX_MINUTES[dataset] if max_minutes is None else max_minutes
             train_cvae(
-                out, data, epochs=epochs, lr=lr, seed=seed, resume=resume, max_minutes=budget
+                out,
+                data,
+                epochs=epochs,
+                lr=lr,
+                seed=seed,
+                resume=resume,
+                max_minutes=budget,
+                kl_weight=kl_weight,
             )
             continue
         if name == "collision":
