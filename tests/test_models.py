@@ -201,3 +201,42 @@ def test_shipped_sdd_checkpoint_reproduces_its_model_card(sdd_test) -> None:
     row = next(r for r in rows if r.method == "NSP-SFM deterministic")
     assert row.ade == pytest.approx(golden["ade_px"], abs=1e-3)
     assert row.fde == pytest.approx(golden["fde_px"], abs=1e-3)
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("fold", ["eth", "hotel", "zara1", "zara2"])  # univ: 24k windows, slow
+def test_shipped_eth_ucy_checkpoints_reproduce_their_model_cards(fold: str, data_root) -> None:
+    """Each fold's card: spec 9.6 hyperparameters of that fold, and its golden subset (first
+    test windows, ground-truth goal, deterministic NSP-SFM, metres) recomputed from the file."""
+    from nsp_env.evaluation.eth_ucy import evaluate_eth_ucy, load_eth_ucy_test
+    from nsp_env.models.registry import resolve_checkpoint
+    from nsp_env.training.data import first_windows
+
+    model, cvae, card = load_nsp(resolve_checkpoint(f"eth_ucy_{fold}"))
+    assert card["name"] == f"eth_ucy_{fold}" and card["fold"] == fold
+    assert model.config.dataset == fold and model.config.r_col == 75.0
+    golden = card["golden_subset"]
+    batch, fields = load_eth_ucy_test(fold)
+    subset = first_windows(batch, golden["first_agents"])
+    assert subset.num_agents == golden["agents"]
+    rows = evaluate_eth_ucy(subset, fields, model, fold=fold)
+    row = next(r for r in rows if r.method == "NSP-SFM deterministic")
+    assert row.units == "m"
+    assert row.ade == pytest.approx(golden["ade_m"], abs=1e-4)
+    assert row.fde == pytest.approx(golden["fde_m"], abs=1e-4)
+
+
+@pytest.mark.data
+def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root) -> None:
+    """goals_sdd: the card's test best-of-20 goal error, recomputed from the shipped file with
+    the card's seed, on all NSP SDD test windows (the sampler is cheap)."""
+    from nsp_env.goals import GoalSampler, best_of_k_goal_error
+    from nsp_env.goals.training import K_GOALS, SIGMA_GRID, VALIDATION_SEED, scenes_of
+
+    batch, _ = sdd_test
+    sampler = GoalSampler.from_checkpoint("goals_sdd", scenes_of(batch, "sdd", data_root))
+    assert sampler.model.config.sample_sigma in SIGMA_GRID
+    generator = torch.Generator().manual_seed(VALIDATION_SEED)
+    goals = sampler.sample(batch.positions[:, :8], batch.scene_index, K_GOALS, generator)
+    error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
+    assert error == pytest.approx(sampler.card["test_best_of_20_goal_error_px"], abs=1e-3)
