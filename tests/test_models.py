@@ -227,15 +227,17 @@ def test_shipped_eth_ucy_checkpoints_reproduce_their_model_cards(fold: str, data
 
 
 @pytest.mark.data
-def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root) -> None:
-    """goals_sdd: the card's test best-of-20 goal error, recomputed from the shipped file with
-    the card's seed, on all NSP SDD test windows (the sampler is cheap)."""
+@pytest.mark.parametrize("name", ["goals_sdd", "goals_unet_sdd"])
+def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root, name) -> None:
+    """The card's test best-of-20 goal error, recomputed from the shipped file with the card's
+    seed, on all NSP SDD test windows (either sampler takes seconds)."""
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
     from nsp_env.goals.training import K_GOALS, SIGMA_GRID, VALIDATION_SEED, scenes_of
 
     batch, _ = sdd_test
-    sampler = GoalSampler.from_checkpoint("goals_sdd", scenes_of(batch, "sdd", data_root))
-    assert sampler.model.config.sample_sigma in SIGMA_GRID
+    sampler = GoalSampler.from_checkpoint(name, scenes_of(batch, "sdd", data_root))
+    if name == "goals_sdd":  # the CVAE's z sigma is chosen on validation
+        assert sampler.model.config.sample_sigma in SIGMA_GRID
     generator = torch.Generator().manual_seed(VALIDATION_SEED)
     goals = sampler.sample(batch.positions[:, :8], batch.scene_index, K_GOALS, generator)
     error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
