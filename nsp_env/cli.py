@@ -550,14 +550,14 @@ def _evaluate_eth_ucy(
             "rows": as_dicts(rows),
         }
         if not args.json:
-            print(format_eth_ucy_table(rows, fold, batch.num_agents, name))
+            print(format_eth_ucy_table(rows, fold, batch.num_agents, name, args.goals or "gt"))
             for note in notes:
                 print(f"\n{note}")
             print(f"({wall:.1f} s)\n", flush=True)
         del batch, fields, model, cvae, goal_model  # the univ fold alone holds ~1 GB of edges
     average = average_over_folds(per_fold) if len(folds) > 1 else None
     if args.json:
-        out = {"dataset": "eth_ucy", "goals": "gt", "units": "m", "folds": report}
+        out = {"dataset": "eth_ucy", "goals": args.goals or "gt", "units": "m", "folds": report}
         if average is not None:
             out["average"] = as_dicts(average)
         print(json.dumps(out, indent=2))
@@ -567,8 +567,12 @@ def _evaluate_eth_ucy(
                 average,
                 f"ETH/UCY average over {len(folds)} folds (unweighted, as the paper's AVG), "
                 "metres: "
-                "DIAGNOSTIC with the ground-truth goal, not the paper's protocol",
-                [paper_note("avg")],
+                + (
+                    "best of 20 goals from our goal samplers"
+                    if args.goals == "sampler"
+                    else "DIAGNOSTIC with the ground-truth goal, not the paper's protocol"
+                ),
+                [paper_note("avg", sampled_goals=args.goals == "sampler")],
             )
         )
     return 0
@@ -584,11 +588,16 @@ def _sampled_goals(args: argparse.Namespace, batch, prefix: str, sampler_name: s
     generator = torch.Generator().manual_seed(args.seed)
     goals = sampler.sample(batch.positions[:, :8], batch.scene_index, K_GOALS, generator)
     error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
-    units = "px"
-    note = f"Goal sampler {sampler_name}: best-of-{K_GOALS} goal error {error:.2f} {units}"
+    note = f"Goal sampler {sampler_name}: best-of-{K_GOALS} goal error {error:.2f} px"
+    if prefix == "eth_ucy":
+        from nsp_env.evaluation.eth_ucy import pixels_to_metres
+
+        goals_m = pixels_to_metres(goals[:, :, None], batch, args.data)[:, :, 0]
+        truth_m = pixels_to_metres(batch.goals_oracle[:, None], batch, args.data)[:, 0]
+        note += f" = {float(best_of_k_goal_error(goals_m, truth_m).mean()):.3f} m"
     if batch.goals_ynet is not None:
         ynet = float(best_of_k_goal_error(batch.goals_ynet, batch.goals_oracle).mean())
-        note += f" (Y-net's precomputed goals: {ynet:.2f} {units})"
+        note += f" (Y-net's precomputed goals: {ynet:.2f} px)"
     return goals, note + "."
 
 

@@ -109,7 +109,7 @@ def paper_numbers(fold: str | None) -> tuple[dict, dict]:
     return ade_fde, {"NSP-SFM deterministic": PAPER_COLLISION["NSP-SFM"][fold]}
 
 
-def paper_note(fold: str | None) -> str:
+def paper_note(fold: str | None, sampled_goals: bool = False) -> str:
     """One line with the paper's other methods for ``fold`` (to read beside the table)."""
     if fold not in FOLDS_AND_AVG:
         return "Paper numbers: none (not a single leave-one-out test fold)."
@@ -118,7 +118,11 @@ def paper_note(fold: str | None) -> str:
     return (
         f"Paper ({fold}): Y-net ADE / FDE {y[0]:.2f} / {y[1]:.2f} m (Tab. 1, best of 20 Y-net "
         f"goals); R_col (Tab. 3, grouping unstated) {col}. The paper's NSP-SFM row is best of "
-        "20 with Y-net goals: not comparable to a GT-goal diagnostic."
+        + (
+            "20 with Y-net goals; ours is best of 20 with our sampler's goals."
+            if sampled_goals
+            else "20 with Y-net goals: not comparable to a GT-goal diagnostic."
+        )
     )
 
 
@@ -198,17 +202,28 @@ def evaluate_eth_ucy(
     )[0]
 
 
-def eth_ucy_title(fold: str, agents: int, checkpoint: str) -> str:
-    """The table title: which fold, and that it is a GT-goal diagnostic."""
+def eth_ucy_title(fold: str, agents: int, checkpoint: str, goals: str = "gt") -> str:
+    """The table title: which fold, and which goals (``"gt"``: a diagnostic)."""
+    what = (
+        "DIAGNOSTIC with the ground-truth goal, not the paper's protocol (best of 20 Y-net goals)"
+        if goals == "gt"
+        else "best of 20 goals from our goal sampler (the paper: best of 20 Y-net goals)"
+    )
     return (
         f"ETH/UCY {fold} test ({agents} pedestrian-windows, metres), checkpoint {checkpoint}: "
-        "DIAGNOSTIC with the ground-truth goal, not the paper's protocol (best of 20 Y-net goals)"
+        + what
     )
 
 
-def format_eth_ucy_table(rows: list[Row], fold: str, agents: int, checkpoint: str) -> str:
-    """`format_table` with the diagnostic title and the paper's other numbers under it."""
-    return format_table(rows, eth_ucy_title(fold, agents, checkpoint), [paper_note(fold)])
+def format_eth_ucy_table(
+    rows: list[Row], fold: str, agents: int, checkpoint: str, goals: str = "gt"
+) -> str:
+    """`format_table` with the title for the goal source and the paper's other numbers."""
+    return format_table(
+        rows,
+        eth_ucy_title(fold, agents, checkpoint, goals),
+        [paper_note(fold, sampled_goals=goals != "gt")],
+    )
 
 
 def average_over_folds(per_fold: Mapping[str, Sequence[Row]]) -> list[Row]:
