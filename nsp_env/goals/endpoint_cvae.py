@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from nsp_env.goals.frames import heading_frames, own_frame
 from nsp_env.goals.terrain_patches import PATCH_CHANNELS
 from nsp_env.goals.walkable import prefer_walkable
+from nsp_env.models.dict_config import DictConfig
 
 FORMAT = "nsp-env/goal-sampler-endpoint-cvae"
 SCHEMA_VERSION = 1
@@ -34,7 +35,7 @@ CANDIDATE_FACTOR = 2
 
 
 @dataclasses.dataclass(frozen=True)
-class EndpointCVAEConfig:
+class EndpointCVAEConfig(DictConfig):
     """Sizes and scales of the endpoint CVAE.
 
     Attributes:
@@ -55,17 +56,6 @@ class EndpointCVAEConfig:
     latent_dim: int = 16
     recon_sigma_px: float = 2.0
     sample_sigma: float = 1.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EndpointCVAEConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"unknown EndpointCVAEConfig fields {unknown}")
-        return cls(**data)
 
 
 def _mlp(*dims: int) -> nn.Sequential:

@@ -20,19 +20,19 @@ reduced resolution, in each pedestrian's own frame.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from nsp_env.goals.frames import heading_frames
 from nsp_env.goals.terrain_patches import PATCH_CHANNELS
+from nsp_env.models.dict_config import DictConfig
 
 FORMAT = "nsp-env/goal-sampler-unet"
 
 
 @dataclasses.dataclass(frozen=True)
-class GoalUNetConfig:
+class GoalUNetConfig(DictConfig):
     """Sizes of the U-Net goal sampler (see the module docstring)."""
 
     obs_len: int = 8
@@ -48,22 +48,6 @@ class GoalUNetConfig:
     @property
     def patch_cells(self) -> int:
         return self.grid
-
-    def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        out["channels"] = list(self.channels)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> GoalUNetConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"unknown GoalUNetConfig fields {unknown}")
-        data = dict(data)
-        if "channels" in data:
-            data["channels"] = tuple(data["channels"])
-        return cls(**data)
 
 
 def _block(c_in: int, c_out: int) -> nn.Sequential:

@@ -6,6 +6,7 @@ import dataclasses
 import math
 from typing import Any
 
+from nsp_env.models.dict_config import DictConfig
 from nsp_env.physics.config import ForceConfig
 
 # Spec 9.6: the bounds tau = a_tau sigmoid(.) + b_tau and k = a_k sigmoid(.) + b_k per dataset.
@@ -20,7 +21,7 @@ _BOUNDS: dict[str, dict[str, float]] = {
 
 
 @dataclasses.dataclass(frozen=True)
-class NSPConfig:
+class NSPConfig(DictConfig):
     """Everything that fixes the architecture and the physics of an NSP-SFM model.
 
     Attributes:
@@ -89,21 +90,3 @@ class NSPConfig:
             lambda_weak=self.lambda_weak,
         )
         return ForceConfig(**{**base, **overrides})
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-friendly dict (tuples become lists)."""
-        out = dataclasses.asdict(self)
-        out["decoder_dims"] = list(self.decoder_dims)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> NSPConfig:
-        """Inverse of `to_dict`; unknown keys are an error (an incompatible checkpoint)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"unknown NSPConfig fields {unknown}")
-        data = dict(data)
-        if "decoder_dims" in data:
-            data["decoder_dims"] = tuple(data["decoder_dims"])
-        return cls(**data)

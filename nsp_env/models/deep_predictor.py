@@ -33,13 +33,14 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
 from nsp_env.models.checkpoint import CheckpointError, atomic_write, read_header
+from nsp_env.models.dict_config import DictConfig
 
 FORMAT = "nsp-env/lstm-predictor"
 SCHEMA_VERSION = 1
 
 
 @dataclasses.dataclass(frozen=True)
-class LSTMPredictorConfig:
+class LSTMPredictorConfig(DictConfig):
     """Architecture and units of an `LSTMPredictor`.
 
     Attributes:
@@ -59,17 +60,6 @@ class LSTMPredictorConfig:
     scale: float = 10.0
     units: str = "px"
     dt: float = 0.4
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> LSTMPredictorConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"unknown LSTMPredictorConfig fields {unknown}")
-        return cls(**data)
 
 
 class LSTMPredictor(nn.Module):
