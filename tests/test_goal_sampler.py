@@ -620,12 +620,14 @@ def test_resume_of_a_finished_run_trains_no_more(tmp_path, unbroken, goal_data, 
 
 
 # 40 pedestrians in batches of 16: 3 batches per epoch, then one validation (goal_error) and
-# one last.pt (atomic_write of the training module). Killing goal_error's 2nd call dies in
-# epoch 2 after its updates, with only epoch 1 (index 0) checkpointed; killing atomic_write's
-# 2nd call dies after epoch 2's CSV row and best checkpoint but before its last.pt, so the
+# one last.pt (save_last_state). Killing goal_error's 2nd call dies in epoch 2 after its
+# updates, with only epoch 1 (index 0) checkpointed; killing save_last_state's 2nd call dies
+# after epoch 2's CSV row and best checkpoint but before its last.pt, so the
 # resumed run redoes epoch 2 and must not log it twice.
 @pytest.mark.parametrize(
-    ("target", "call"), [("goal_error", 2), ("atomic_write", 2)], ids=["mid_epoch", "pre_last"]
+    ("target", "call"),
+    [("goal_error", 2), ("save_last_state", 2)],
+    ids=["mid_epoch", "pre_last"],
 )
 def test_interrupted_training_resumes_bitwise(
     tmp_path, monkeypatch, goal_data, unbroken, target: str, call: int

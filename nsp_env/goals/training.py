@@ -26,10 +26,15 @@ from nsp_env.goals.checkpoint import load_goal_sampler, save_goal_sampler
 from nsp_env.goals.endpoint_cvae import EndpointCVAE, EndpointCVAEConfig
 from nsp_env.goals.sampler import GoalSampler, best_of_k_goal_error
 from nsp_env.goals.unet import GoalUNet, GoalUNetConfig
-from nsp_env.io import atomic_write
 from nsp_env.scenes import load_scene
 from nsp_env.scenes.scene import Scene
-from nsp_env.training.trainer import append_csv_row, resume_state, truncate_csv_log
+from nsp_env.training.trainer import (
+    budget_spent,
+    log_epoch,
+    resume_state,
+    save_last_state,
+    truncate_csv_log,
+)
 
 #: z standard deviations tried on validation after training.
 SIGMA_GRID = (0.6, 0.8, 1.0, 1.3, 1.6, 2.0, 2.5, 3.0)
@@ -148,21 +153,12 @@ def train_goal_sampler(
             "val_goal_error_px": val_error,
             "wall_s": round(time.perf_counter() - started, 1),
         }
-        print(json.dumps(row))
-        append_csv_row(log_path, row)
+        log_epoch(log_path, row)
         if val_error < best["val_goal_error_px"]:
             best = {"val_goal_error_px": val_error, "epoch": epoch}
             save_goal_sampler(best_path, model, card={**(card or {}), **best})
-        state = {
-            "model": model.state_dict(),
-            "optimiser": optimiser.state_dict(),
-            "epoch": epoch,
-            "best": json.dumps(best),
-            "torch_rng": torch.get_rng_state(),
-        }
-        atomic_write(last, lambda tmp, s=state: torch.save(s, tmp))
-        if (time.perf_counter() - started) / 60 > config.max_minutes:
-            print(f"stopping after epoch {epoch}: {config.max_minutes} min budget spent")
+        save_last_state(last, epoch, best, optimiser, model=model.state_dict())
+        if budget_spent(started, config.max_minutes, epoch):
             break
     if isinstance(model, EndpointCVAE):
         return choose_sigma(best_path, val, val_scenes)

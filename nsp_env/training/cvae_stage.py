@@ -21,12 +21,17 @@ import torch
 from tqdm.auto import tqdm
 
 from nsp_env.datasets.windows import WindowBatch
-from nsp_env.io import atomic_write
 from nsp_env.models.checkpoint import load_nsp, save_nsp
 from nsp_env.models.cvae import AlphaCVAE
 from nsp_env.models.networks import NSPModel
 from nsp_env.models.window_rollout import rollout_windows
-from nsp_env.training.trainer import append_csv_row, resume_state, truncate_csv_log
+from nsp_env.training.trainer import (
+    budget_spent,
+    log_epoch,
+    resume_state,
+    save_last_state,
+    truncate_csv_log,
+)
 
 
 @torch.no_grad()
@@ -122,8 +127,7 @@ def train_cvae(
             "val_loss": val_loss,
             "wall_s": round(time.perf_counter() - started, 1),
         }
-        print(json.dumps(row))
-        append_csv_row(log_path, row)
+        log_epoch(log_path, row)
         if val_loss < best["val_loss"]:
             best = {"val_loss": val_loss, "epoch": epoch}
             save_nsp(
@@ -132,14 +136,7 @@ def train_cvae(
                 cvae,
                 card={**card, "stage": "cvae", "cvae": {**best, "kl_weight": kl_weight}},
             )
-        state = {
-            "cvae": cvae.state_dict(),
-            "optimiser": optimiser.state_dict(),
-            "epoch": epoch,
-            "best": json.dumps(best),
-            "torch_rng": torch.get_rng_state(),
-        }
-        atomic_write(last, lambda tmp, s=state: torch.save(s, tmp))
-        if (time.perf_counter() - started) / 60 > max_minutes:
+        save_last_state(last, epoch, best, optimiser, cvae=cvae.state_dict())
+        if budget_spent(started, max_minutes, epoch):
             break
     return best

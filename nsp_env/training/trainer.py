@@ -97,6 +97,35 @@ def truncate_csv_log(path: Path, first_epoch: int) -> None:
         path.unlink()
 
 
+def log_epoch(path: Path, row: dict) -> None:
+    """Print an epoch's row as JSON and append it to the CSV log."""
+    print(json.dumps(row))
+    append_csv_row(path, row)
+
+
+def save_last_state(
+    last: Path, epoch: int, best: dict, optimiser: torch.optim.Optimizer, **weights: dict
+) -> None:
+    """Write ``last.pt`` atomically: the ``weights`` state dicts by name, the optimiser, the
+    epoch, the best score so far and torch's global RNG state (see `resume_state`)."""
+    state = {
+        **weights,
+        "optimiser": optimiser.state_dict(),
+        "epoch": epoch,
+        "best": json.dumps(best),
+        "torch_rng": torch.get_rng_state(),
+    }
+    atomic_write(last, lambda tmp: torch.save(state, tmp))
+
+
+def budget_spent(started: float, max_minutes: float, epoch: int) -> bool:
+    """True (and say so) once more than ``max_minutes`` have passed since ``started``."""
+    if (time.perf_counter() - started) / 60 > max_minutes:
+        print(f"stopping after epoch {epoch}: {max_minutes} min budget spent")
+        return True
+    return False
+
+
 def resume_state(last: Path) -> dict | None:
     """The contents of ``last.pt`` with torch's global RNG state restored from it (None if the
     file does not exist)."""
@@ -311,20 +340,11 @@ def train_stage(
             "k_env": float(model.k_env),
             "wall_s": round(time.perf_counter() - started, 1),
         }
-        print(json.dumps(row))
-        append_csv_row(log_path, row)
+        log_epoch(log_path, row)
         if score < best.get("val_score", best["val_ade"]):
             best = {"val_ade": val_ade, "val_fde": val_fde, "val_score": score, "epoch": epoch}
             save_nsp(best_path, model, card={**(card or {}), "stage": config.stage, **best})
-        state = {
-            "model": model.state_dict(),
-            "optimiser": optimiser.state_dict(),
-            "epoch": epoch,
-            "best": json.dumps(best),
-            "torch_rng": torch.get_rng_state(),
-        }
-        atomic_write(last, lambda tmp, s=state: torch.save(s, tmp))
-        if (time.perf_counter() - started) / 60 > config.max_minutes:
-            print(f"stopping after epoch {epoch}: {config.max_minutes} min budget spent")
+        save_last_state(last, epoch, best, optimiser, model=model.state_dict())
+        if budget_spent(started, config.max_minutes, epoch):
             break
     return best
