@@ -125,17 +125,20 @@ class EndpointCVAE(nn.Module):
         return self.decoder(torch.cat([c.expand(k, -1, -1), z], -1))
 
     # -- the goal-sampler interface (`GoalSampler`, the training loop): absolute pixels --------
+    def _inputs(self, context, history_px: Tensor, scene_index: Tensor, mirror=None):
+        """(frames, scaled history offsets, terrain patches) in each pedestrian's own frame."""
+        frames = heading_frames(history_px, mirror)
+        offsets = own_frame(history_px, frames, self.config.length_scale_px)
+        patches = context.patches(scene_index, history_px[:, -1], frames)
+        return frames, offsets, patches
+
     def batch_loss(
         self, context, history_px: Tensor, goal_px: Tensor, scene_index: Tensor, mirror: Tensor
     ) -> Tensor:
         """`loss` in each pedestrian's (randomly mirrored) own frame."""
-        scale = self.config.length_scale_px
-        frames = heading_frames(history_px, mirror)
-        offsets = own_frame(history_px, frames, scale)
-        last = history_px[:, -1]
-        patches = context.patches(scene_index, last, frames)
-        goal = torch.einsum("aji,aj->ai", frames, goal_px - last) / scale
-        return self.loss(offsets, patches, goal)
+        frames, offsets, patches = self._inputs(context, history_px, scene_index, mirror)
+        local_goal = torch.einsum("aji,aj->ai", frames, goal_px - history_px[:, -1])
+        return self.loss(offsets, patches, local_goal / self.config.length_scale_px)
 
     def draw(
         self,
@@ -147,13 +150,10 @@ class EndpointCVAE(nn.Module):
         sigma: float | None = None,
     ) -> Tensor:
         """``[k, A, 2]`` goals: 2k draws of z, the walkable ones kept first."""
-        scale = self.config.length_scale_px
-        last = history_px[:, -1]
-        frames = heading_frames(history_px)
-        offsets = own_frame(history_px, frames, scale)
-        patches = context.patches(scene_index, last, frames)
+        frames, offsets, patches = self._inputs(context, history_px, scene_index)
         draws = self.sample(offsets, patches, CANDIDATE_FACTOR * k, generator, sigma)
-        goals = last + torch.einsum("aij,kaj->kai", frames, draws) * scale
+        scaled = torch.einsum("aij,kaj->kai", frames, draws) * self.config.length_scale_px
+        goals = history_px[:, -1] + scaled
         return prefer_walkable(goals, context.walkable(scene_index, goals), k)
 
 
