@@ -230,6 +230,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="stage 2: weight lambda_col of the intrusion loss beside l_traj (0: the paper's "
         "objective; default: the dataset's, see docs/nsp.md)",
     )
+    p.add_argument(
+        "--crowd-weight",
+        type=float,
+        default=None,
+        help="stage 2: weight lambda_crowd of the overlap loss on crossing windows built from "
+        "rotated training tracks (0: the paper's objective; see docs/nsp.md)",
+    )
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
     p.add_argument(
@@ -258,6 +265,7 @@ def _run_train(args: argparse.Namespace) -> int:
         dataset=args.dataset,
         fold=args.fold,
         collision_weight=args.collision_weight,
+        crowd_weight=args.crowd_weight,
         goal_model=args.goal_model,
         kl_weight=args.kl_weight,
     )

@@ -65,6 +65,7 @@ def run_training(
     dataset: str = "sdd",
     fold: str | None = None,
     collision_weight: float | None = None,
+    crowd_weight: float | None = None,
     goal_model: str = "cvae",
     kl_weight: float = 1.0,
 ) -> None:
@@ -143,6 +144,7 @@ def run_training(
             collision_weight=(
                 base.collision_weight if collision_weight is None else collision_weight
             ),
+            crowd_weight=base.crowd_weight if crowd_weight is None else crowd_weight,
         )
         started = time.perf_counter()
         best = train_stage(

@@ -52,6 +52,11 @@ class StageConfig:
         collision_weight: lambda_col, weight of the intrusion loss (`intrusion_loss`) beside
             l_traj in stage 2, and of the mean intrusion beside ADE in model selection. 0 is
             the paper's objective, whose optimum on SDD is k_nj -> 0 (docs/nsp.md).
+        crowd_weight: lambda_crowd, weight of the overlap loss on crossing windows
+            (`nsp_env.training.crossings`) beside l_traj in stage 2, and of their mean overlap
+            depth beside ADE in model selection. 0 is the paper's objective.
+        crowd_agents: pedestrians per crossing window.
+        crowd_windows: crossing windows per update (and 8x that many for validation).
     """
 
     stage: str = "goal"
@@ -62,6 +67,9 @@ class StageConfig:
     max_minutes: float = math.inf
     k_env_lr: float = 0.5
     collision_weight: float = 0.0
+    crowd_weight: float = 0.0
+    crowd_agents: int = 3
+    crowd_windows: int = 64
 
 
 def append_csv_row(path: Path, row: dict) -> None:
@@ -248,16 +256,29 @@ def train_stage(
     """Run one stage; returns its summary (best epoch and validation ADE/FDE).
 
     ``collision_distance`` maps scene names to 2r in px; it is needed when
-    ``config.collision_weight`` > 0 (stage 2). The best epoch minimises validation ADE +
-    collision_weight x mean intrusion (plain validation ADE at the default weight 0).
+    ``config.collision_weight`` or ``config.crowd_weight`` is > 0 (stage 2). The best epoch
+    minimises validation ADE + collision_weight x mean intrusion + crowd_weight x mean overlap
+    depth on the validation crossing windows (plain validation ADE at the default weights 0).
     """
     if config.stage not in STAGES:
         raise ValueError(f"stage must be one of {STAGES}, got {config.stage!r}")
     weight = config.collision_weight if config.stage == "collision" else 0.0
-    if weight < 0:
-        raise ValueError(f"collision_weight must be >= 0, got {weight}")
-    if weight > 0 and collision_distance is None:
-        raise ValueError("collision_weight > 0 needs collision_distance (2r per scene, px)")
+    crowd_weight = config.crowd_weight if config.stage == "collision" else 0.0
+    if weight < 0 or crowd_weight < 0:
+        raise ValueError(
+            f"collision_weight and crowd_weight must be >= 0, got {weight}, {crowd_weight}"
+        )
+    if (weight > 0 or crowd_weight > 0) and collision_distance is None:
+        raise ValueError(
+            "collision_weight or crowd_weight > 0 needs collision_distance (2r per scene, px)"
+        )
+    crossings = None
+    if crowd_weight > 0:
+        from nsp_env.training.crossings import CrossingObjective
+
+        crossings = CrossingObjective(
+            train, val, collision_distance, config.crowd_agents, config.crowd_windows, config.seed
+        )
 
     def distances(batch: WindowBatch) -> torch.Tensor | None:
         if weight == 0:
@@ -311,15 +332,22 @@ def train_stage(
         # Stage 1 sees every window once per epoch under a random dihedral transform.
         data = augment_dihedral(train, generator) if config.stage == "goal" else train
         batches = list(window_batches(data, config.batch_agents, generator))
+        crowd = crossings.epoch_batches(epoch, len(batches)) if crossings else [None] * len(batches)
         losses = []
-        bar = tqdm(batches, desc=f"{config.stage} epoch {epoch + 1}/{config.epochs}", unit="batch")
-        for batch in bar:
+        bar = tqdm(
+            list(zip(batches, crowd, strict=True)),
+            desc=f"{config.stage} epoch {epoch + 1}/{config.epochs}",
+            unit="batch",
+        )
+        for batch, crossing in bar:
             pred = rollout_windows(model, batch, forces=forces, fields=fields, teacher_forced=True)
             loss = torch.nn.functional.mse_loss(pred, batch.positions[:, model.config.obs_len :])
             if weight > 0:
                 loss = loss + weight * intrusion_loss(
                     pred, batch, train_distance, model.config.obs_len
                 )
+            if crossing is not None:
+                loss = loss + crowd_weight * crossings.loss(model, crossing)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -331,12 +359,18 @@ def train_stage(
             model, val, config.stage, val_fields or fields, val_distance
         )
         score = val_ade + weight * val_intrusion
+        crowd_row = {}
+        if crossings is not None:
+            overlap, crossing_rate = crossings.validate(model)
+            score += crowd_weight * overlap
+            crowd_row = {"val_crossing_overlap_px": overlap, "val_crossing_rcol": crossing_rate}
         row = {
             "epoch": epoch,
             "train_loss": sum(losses) / len(losses),
             "val_ade_px": val_ade,
             "val_fde_px": val_fde,
             **({"val_intrusion_px": val_intrusion} if weight > 0 else {}),
+            **crowd_row,
             "k_env": float(model.k_env),
             "wall_s": round(time.perf_counter() - started, 1),
         }
