@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -267,6 +268,7 @@ def _run_train(args: argparse.Namespace) -> int:
         collision_weight=args.collision_weight,
         crowd_weight=args.crowd_weight,
         goal_model=args.goal_model,
+        command=args.command_line,
         kl_weight=args.kl_weight,
     )
     return 0
@@ -875,6 +877,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nsp-env`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The command as typed, for the model cards of what it trains.
+    args.command_line = shlex.join(["nsp-env", *(sys.argv[1:] if argv is None else argv)])
     torch.set_num_threads(args.threads)
     # Bad option values exit like argparse's own errors: the command's usage line, the reason,
     # exit code 2, no traceback.

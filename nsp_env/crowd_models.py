@@ -1,11 +1,14 @@
 """Crowd models by name: what drives the pedestrians of a `CrowdSimulator`.
 
 * ``"sf25"``, ``"sf50"``: the hand-tuned social force (tau 0.5 s, k_nj 25 / 50, k_env 65).
-* ``"nsp"``: the shipped SDD NSP checkpoint; ``"nsp:<name or path.safetensors>"`` another one.
+* ``"nsp"``: the scene's shipped NSP checkpoint (`default_nsp_checkpoint`);
+  ``"nsp:<name or path.safetensors>"`` another one.
 
-NSP checkpoints are trained in SDD pixels (about 0.03-0.04 m/px), so they apply to SDD-scale
-scenes (the built-ins at 0.04 m/px and ``sdd/*``); the physics hyperparameters (r_col, r_env, ...)
-come from the checkpoint's own config.
+NSP checkpoints are trained in map pixels: the SDD one in SDD pixels (about 0.03-0.04 m/px), for
+SDD-scale scenes (the built-ins at 0.04 m/px and ``sdd/*``); on an ETH/UCY map, ``"nsp"`` is the
+leave-one-out fold that held that scene out, trained in the ETH/UCY map pixels with the fold's
+hyperparameters (as the paper evaluates each ETH/UCY scene). The physics hyperparameters (r_col,
+r_env, ...) come from the checkpoint's own config.
 """
 
 from __future__ import annotations
@@ -16,6 +19,29 @@ from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
 from nsp_env.scenes.scene import Scene
 
 CROWD_MODELS = ("sf25", "sf50", "nsp")
+
+#: ETH/UCY map -> the leave-one-out fold whose held-out test scene it shows.
+ETH_UCY_FOLD_OF_SCENE = {
+    "eth": "eth",
+    "hotel": "hotel",
+    "students001": "univ",
+    "students003": "univ",
+    "uni_examples": "univ",
+    "zara1": "zara1",
+    "zara2": "zara2",
+}
+
+
+def default_nsp_checkpoint(scene: Scene) -> str:
+    """The shipped checkpoint ``"nsp"`` means on ``scene``: ``eth_ucy_<fold>`` on the ETH/UCY map
+    that fold held out (when shipped), else ``"sdd"``."""
+    from nsp_env.models.registry import shipped_checkpoints
+
+    prefix, _, name = scene.name.partition("/")
+    fold = ETH_UCY_FOLD_OF_SCENE.get(name) if prefix == "eth_ucy" else None
+    if fold is not None and f"eth_ucy_{fold}" in shipped_checkpoints():
+        return f"eth_ucy_{fold}"
+    return "sdd"
 
 
 def default_crowd_model() -> str:
@@ -39,7 +65,7 @@ def make_crowd_model(
         from nsp_env.models.crowd_model import NSPCrowdModel
         from nsp_env.models.registry import resolve_checkpoint
 
-        checkpoint = name.partition(":")[2] or "sdd"
+        checkpoint = name.partition(":")[2] or default_nsp_checkpoint(scene)
         model, _, _ = load_nsp(resolve_checkpoint(checkpoint))
         if abs(model.config.dt - config.dt) > 1e-9:
             raise ValueError(

@@ -242,3 +242,22 @@ def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root,
     goals = sampler.sample(batch.positions[:, :8], batch.scene_index, K_GOALS, generator)
     error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
     assert error == pytest.approx(sampler.card["test_best_of_20_goal_error_px"], abs=1e-3)
+
+
+def test_nsp_on_an_eth_ucy_map_is_the_fold_that_held_it_out() -> None:
+    """``"nsp"`` picks the ETH/UCY fold whose test scene the map shows, else the SDD model."""
+    import dataclasses
+
+    from nsp_env.crowd_models import default_nsp_checkpoint
+    from nsp_env.scenes import load_scene
+
+    plaza = load_scene("plaza")
+    named = {
+        name: dataclasses.replace(plaza, name=name)
+        for name in ("eth_ucy/zara2", "eth_ucy/students003", "eth_ucy/zara3", "sdd/coupa_0")
+    }
+    assert default_nsp_checkpoint(named["eth_ucy/zara2"]) == "eth_ucy_zara2"
+    assert default_nsp_checkpoint(named["eth_ucy/students003"]) == "eth_ucy_univ"
+    assert default_nsp_checkpoint(named["eth_ucy/zara3"]) == "sdd"  # in every fold's training
+    assert default_nsp_checkpoint(named["sdd/coupa_0"]) == "sdd"
+    assert default_nsp_checkpoint(plaza) == "sdd"

@@ -32,6 +32,23 @@ def _stage_log(run: Path, stage: str) -> dict:
     return {"epochs": len(rows), "wall_minutes": round(float(rows[-1]["wall_s"]) / 60, 1)}
 
 
+def _run_command(run: Path, name: str, default: str) -> str:
+    """The commands that made ``run``, as its stage checkpoints recorded them, and the export.
+
+    Runs whose cards predate command recording (or were trained by one ``nsp-env train``)
+    get ``default`` for the training part."""
+    commands = []
+    for stage in ("goal", "collision", "cvae"):
+        path = run / stage / "best.safetensors"
+        if path.exists():
+            command = load_nsp(path)[2].get("command", "nsp-env train")
+            if command not in commands:
+                commands.append(command)
+    if commands in ([], ["nsp-env train"]):
+        commands = [default]
+    return " && ".join([*commands, f"nsp-env export --run {run} --name {name}"])
+
+
 def _final_models(run: Path):
     """(model, cvae, card, goal model, goal card) of a run: its last stage's best checkpoint."""
     final = run / "cvae" / "best.safetensors"
@@ -87,7 +104,7 @@ def export_checkpoint(
             "validation": list(val.scene_names),
             "test": "NSP test windows (2,123 pedestrians), Y-net goals",
         },
-        "command": f"nsp-env train --out {run} && nsp-env export --run {run} --name {name}",
+        "command": _run_command(run, name, f"nsp-env train --out {run}"),
         "stages": {s: _stage_log(run, s) for s in ("goal", "collision", "cvae")},
         "goal_stage_best": {k: goal_card.get(k) for k in ("epoch", "val_ade", "val_fde")},
         "validation_gt_goals": {"ade_px": val_ade, "fde_px": val_fde},
@@ -140,8 +157,9 @@ def export_eth_ucy(
             "validation": f"eth_ucy/sgan/{fold}/val (windows every 4 frames)",
             "test": f"eth_ucy/sgan/{fold}/test ({test.num_agents} pedestrian-windows, stride 1)",
         },
-        "command": f"nsp-env train --dataset eth_ucy --fold {fold} --out {run} && "
-        f"nsp-env export --run {run} --name {name}",
+        "command": _run_command(
+            run, name, f"nsp-env train --dataset eth_ucy --fold {fold} --out {run}"
+        ),
         "stages": {s: _stage_log(run, s) for s in ("goal", "collision", "cvae")},
         "goal_stage_best": {k: goal_card.get(k) for k in ("epoch", "val_ade", "val_fde")},
         "validation_gt_goals": {"ade_px": val_ade, "fde_px": val_fde},

@@ -68,6 +68,7 @@ def run_training(
     crowd_weight: float | None = None,
     goal_model: str = "cvae",
     kl_weight: float = 1.0,
+    command: str = "nsp-env train",
 ) -> None:
     """Train the requested stage(s) of NSP-SFM into ``out``: on the NSP SDD windows, or on one
     ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold."""
@@ -80,7 +81,7 @@ def run_training(
     fields = {"train": train_fields, "val": val_fields}
     stages = ["goal", "collision", "cvae"] if stage == "all" else [stage]
     run_info = {
-        "command": "nsp-env train",
+        "command": command,
         "dataset": dataset,
         "fold": fold,
         "torch": torch.__version__,
