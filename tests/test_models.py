@@ -180,19 +180,22 @@ def test_fixed_theta_rollout_matches_goal_only_physics(sdd_test) -> None:
         torch.testing.assert_close(pred[:, step], p, rtol=1e-5, atol=1e-3)
 
 
-SHIPPED_SDD = Path(__file__).resolve().parent.parent / "nsp_env" / "checkpoints" / "sdd.safetensors"
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "nsp_env" / "checkpoints"
 
 
 @pytest.mark.data
-@pytest.mark.skipif(not SHIPPED_SDD.is_file(), reason="the SDD checkpoint is not shipped yet")
-def test_shipped_sdd_checkpoint_reproduces_its_model_card(sdd_test) -> None:
+@pytest.mark.parametrize("name", ["sdd", "sdd_crowd"])
+def test_shipped_sdd_checkpoint_reproduces_its_model_card(sdd_test, name: str) -> None:
     """The card's golden subset (first windows of the NSP test set, Y-net goals, best of 20,
     deterministic NSP-SFM) is recomputed from the shipped file."""
     from nsp_env.evaluation.sdd import evaluate_sdd
     from nsp_env.training.data import first_windows, sdd_fields
 
-    model, cvae, card = load_nsp(SHIPPED_SDD)
-    assert cvae is not None and card["name"] == "sdd"
+    path = CHECKPOINT_DIR / f"{name}.safetensors"
+    if not path.is_file():
+        pytest.skip(f"the {name} checkpoint is not shipped yet")
+    model, cvae, card = load_nsp(path)
+    assert cvae is not None and card["name"] == name
     golden = card["golden_subset"]
     batch, _ = sdd_test
     subset = first_windows(batch, golden["first_agents"])
