@@ -1,8 +1,9 @@
 """Crowd models by name: what drives the pedestrians of a `CrowdSimulator`.
 
 * ``"sf25"``, ``"sf50"``: the hand-tuned social force (tau 0.5 s, k_nj 25 / 50, k_env 65).
-* ``"nsp"``: the scene's shipped NSP checkpoint (`default_nsp_checkpoint`);
-  ``"nsp:<name or path.safetensors>"`` another one.
+* ``"nsp"``: the scene's shipped NSP checkpoint (`default_nsp_checkpoint`): on SDD-scale
+  scenes ``sdd_crowd``, trained with the crossing term so that the crowd avoids collisions;
+  ``"nsp:sdd"`` is the paper-objective reproduction; ``"nsp:<name or path.safetensors>"`` any.
 
 NSP checkpoints are trained in map pixels: the SDD one in SDD pixels (about 0.03-0.04 m/px), for
 SDD-scale scenes (the built-ins at 0.04 m/px and ``sdd/*``); on an ETH/UCY map, ``"nsp"`` is the
@@ -34,14 +35,17 @@ ETH_UCY_FOLD_OF_SCENE = {
 
 def default_nsp_checkpoint(scene: Scene) -> str:
     """The shipped checkpoint ``"nsp"`` means on ``scene``: ``eth_ucy_<fold>`` on the ETH/UCY map
-    that fold held out (when shipped), else ``"sdd"``."""
+    that fold held out (when shipped); elsewhere ``"sdd_crowd"``, the SDD model whose stage 2
+    also learned to avoid on crossing windows (docs/nsp.md), else the paper-objective ``"sdd"``.
+    """
     from nsp_env.models.registry import shipped_checkpoints
 
+    shipped = shipped_checkpoints()
     prefix, _, name = scene.name.partition("/")
     fold = ETH_UCY_FOLD_OF_SCENE.get(name) if prefix == "eth_ucy" else None
-    if fold is not None and f"eth_ucy_{fold}" in shipped_checkpoints():
+    if fold is not None and f"eth_ucy_{fold}" in shipped:
         return f"eth_ucy_{fold}"
-    return "sdd"
+    return "sdd_crowd" if "sdd_crowd" in shipped else "sdd"
 
 
 def default_crowd_model() -> str:

@@ -248,7 +248,7 @@ def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root,
 
 
 def test_nsp_on_an_eth_ucy_map_is_the_fold_that_held_it_out() -> None:
-    """``"nsp"`` picks the ETH/UCY fold whose test scene the map shows, else the SDD model."""
+    """``"nsp"`` picks the ETH/UCY fold whose test scene the map shows, else the SDD crowd model."""
     import dataclasses
 
     from nsp_env.crowd_models import default_nsp_checkpoint
@@ -261,6 +261,7 @@ def test_nsp_on_an_eth_ucy_map_is_the_fold_that_held_it_out() -> None:
     }
     assert default_nsp_checkpoint(named["eth_ucy/zara2"]) == "eth_ucy_zara2"
     assert default_nsp_checkpoint(named["eth_ucy/students003"]) == "eth_ucy_univ"
-    assert default_nsp_checkpoint(named["eth_ucy/zara3"]) == "sdd"  # in every fold's training
-    assert default_nsp_checkpoint(named["sdd/coupa_0"]) == "sdd"
-    assert default_nsp_checkpoint(plaza) == "sdd"
+    # zara3 is in every fold's training data; SDD-scale maps get the crossing-trained SDD model
+    assert default_nsp_checkpoint(named["eth_ucy/zara3"]) == "sdd_crowd"
+    assert default_nsp_checkpoint(named["sdd/coupa_0"]) == "sdd_crowd"
+    assert default_nsp_checkpoint(plaza) == "sdd_crowd"

@@ -11,35 +11,48 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 
 def plot_density(rows: list[dict], path: Path) -> Path:
-    """Average collision rate (and its std over seeds) against N, one line per scene x model x
-    mode (closed loop, or open loop for predictors)."""
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    """Average collision rate (and its std over seeds) against N: one panel per scene, one
+    colour per model (the same in every panel), open-loop predictors dashed, the paper's NSP in
+    black."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["scene"], r["model"], r.get("mode", "closed")), []).append(r)
-    drawn_paper = set()
-    for (scene, model, mode), rs in sorted(groups.items()):
-        rs = sorted(rs, key=lambda r: r["agents"])
-        n = [r["agents"] for r in rs]
-        mean = [r["mean_percent"][3] for r in rs]
-        std = [r["std_percent"][3] for r in rs]
-        label = f"{scene} - {model}" + (" (open loop)" if mode == "open" else "")
-        ax.errorbar(n, mean, yerr=std, marker="o", capsize=3, label=label)
-        paper = [(r["agents"], r["paper_nsp_percent"][3]) for r in rs if r["paper_nsp_percent"]]
-        if paper and scene not in drawn_paper:
-            drawn_paper.add(scene)
-            ax.plot(
-                *zip(*paper, strict=True),
-                "k--",
-                marker="x",
-                alpha=0.6,
-                label=f"{scene} - paper NSP",
+    scenes = sorted({scene for scene, _, _ in groups})
+    models = sorted({model for _, model, _ in groups})
+    colour = {m: plt.get_cmap("tab10")(i % 10) for i, m in enumerate(models)}
+    fig, axes = plt.subplots(
+        1, len(scenes), figsize=(4.5 * len(scenes) + 1.5, 4), dpi=120, squeeze=False
+    )
+    for ax, scene in zip(axes[0], scenes, strict=True):
+        paper = {}
+        for (s, model, mode), rs in sorted(groups.items()):
+            if s != scene:
+                continue
+            rs = sorted(rs, key=lambda r: r["agents"])
+            open_loop = mode == "open"
+            ax.errorbar(
+                [r["agents"] for r in rs],
+                [r["mean_percent"][3] for r in rs],
+                yerr=[r["std_percent"][3] for r in rs],
+                color=colour[model],
+                linestyle="--" if open_loop else "-",
+                marker="s" if open_loop else "o",
+                capsize=3,
+                label=model + (" (open loop)" if open_loop else ""),
             )
-    ax.set_xlabel("number of agents N")
-    ax.set_ylabel("collision rate, avg of 3 intervals (%)")
-    ax.set_title("Density generalisation (paper supplement A.1)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+            paper.update(
+                (r["agents"], r["paper_nsp_percent"][3]) for r in rs if r["paper_nsp_percent"]
+            )
+        if paper:
+            n = sorted(paper)
+            ax.plot(n, [paper[k] for k in n], "k:", marker="x", label="paper NSP")
+        ax.set_title(scene)
+        ax.set_xlabel("number of agents N")
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("collision rate, avg of 3 intervals (%)")
+    fig.suptitle("Density generalisation (paper supplement A.1)")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -65,8 +65,11 @@ def train_cvae(
     batch_size: int = 1024,
     max_minutes: float = 20.0,
     kl_weight: float = 1.0,
+    command: str | None = None,
 ) -> dict:
     """Train the CVAE on top of ``out/collision/best.safetensors``; writes ``out/cvae/``.
+
+    ``command``: the command line that runs this stage, for the model card.
 
     ``kl_weight`` is lambda of l_cvae (the paper: 1). With the 0.005 position scale the
     reconstruction term is ~1e-4 per sample, so at lambda = 1 the KL term wins and the posterior
@@ -134,7 +137,15 @@ def train_cvae(
                 best_path,
                 model,
                 cvae,
-                card={**card, "stage": "cvae", "cvae": {**best, "kl_weight": kl_weight}},
+                card={
+                    **card,
+                    "stage": "cvae",
+                    "cvae": {
+                        **best,
+                        "kl_weight": kl_weight,
+                        **({"command": command} if command else {}),
+                    },
+                },
             )
         save_last_state(last, epoch, best, optimiser, cvae=cvae.state_dict())
         if budget_spent(started, max_minutes, epoch):

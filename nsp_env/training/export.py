@@ -41,7 +41,10 @@ def _run_command(run: Path, name: str, default: str) -> str:
     for stage in ("goal", "collision", "cvae"):
         path = run / stage / "best.safetensors"
         if path.exists():
-            command = load_nsp(path)[2].get("command", "nsp-env train")
+            card = load_nsp(path)[2]
+            # A CVAE card starts as a copy of its source's; its own command sits under "cvae".
+            command = card.get("cvae", {}).get("command") if stage == "cvae" else None
+            command = command or card.get("command", "nsp-env train")
             if command not in commands:
                 commands.append(command)
     if commands in ([], ["nsp-env train"]):

@@ -123,6 +123,7 @@ def run_training(
                 resume=resume,
                 max_minutes=budget,
                 kl_weight=kl_weight,
+                command=command,
             )
             continue
         if name == "collision":
