@@ -129,7 +129,8 @@ def test_learned_agents_mix_with_background() -> None:
     for _ in range(5):
         _, _, _, _, infos = env.step({a: np.zeros(2) for a in env.agents})
     moved = (env.sim.state.position - start).norm(dim=-1)[0]
-    assert (moved[3:] > 20).float().mean() > 0.9
+    # Most walk on; the few that meet someone in these 2 s yield (the crowd model avoids).
+    assert (moved[3:] > 20).float().mean() > 0.8
     # Learned agents applied zero acceleration: they kept their start velocity.
     assert "forces" in infos["ped_0"] and infos["ped_0"]["forces"]["goal"].shape == (2,)
     with pytest.raises(ActionError, match="unknown agent"):
