@@ -1,12 +1,12 @@
 """Inference kernels for simulating with the NSP networks: both encoders in one op, blocked MLPs.
 
 Simulation runs the Goal- and Collision-Network encoders on the same input (p~, v) every step.
-`EncoderPair` stacks their weights so that one step of both is one embedding matmul and, per
-encoder, one gate matmul (input and hidden weights concatenated, K = E + H) and in-place gate
-ops over contiguous blocks, instead of two `nn.LSTMCell` calls of two matmuls each. Large
-batches are processed in row blocks (`blocked_rows`) so that activations stay a few MB: one
-[16k, 512] float32 activation is 32 MB, which glibc maps and unmaps on every allocation, and
-the page faults then cost more than the arithmetic.
+`EncoderPair` stacks their weights so that one step of both is one embedding matmul, one batched
+matmul for both LSTM gate sets (input and hidden weights concatenated, K = E + H) and one set
+of pointwise gate ops, instead of two `nn.LSTMCell` calls of two matmuls each. Large batches are
+processed in row blocks (`blocked_rows`) so that activations stay a few MB: one [16k, 512]
+float32 activation is 32 MB, which glibc maps and unmaps on every allocation, and the page
+faults then cost more than the arithmetic.
 
 The weights are copied from the trained modules at construction (inference only; training uses
 the modules themselves). Results match the modules to float32 rounding (tests check 1e-5).
@@ -56,27 +56,21 @@ class EncoderPair:
 
     def __init__(self, model: NSPModel):
         encoders: tuple[AgentEncoder, AgentEncoder] = (model.goal.encoder, model.collision.encoder)
-        hidden = encoders[0].hidden_dim
-        # nn.LSTMCell's gate order is (i, f, g, o); reordered to (i, f, o, g) so that one
-        # sigmoid covers a contiguous 3H block and one tanh the last H.
-        order = torch.cat(
-            [torch.arange(0, 2 * hidden), torch.arange(3 * hidden, 4 * hidden)]
-            + [torch.arange(2 * hidden, 3 * hidden)]
-        )
         with torch.no_grad():
             embed = [e.embed[0] for e in encoders]
             # x [A, 4] @ [4, 2E] -> both embeddings at once.
             self.embed_weight = torch.cat([m.weight for m in embed]).T.contiguous()
             self.embed_bias = torch.cat([m.bias for m in embed])
-            # Per encoder, [e, h] [A, E + H] @ [E + H, 4H]: input and hidden weights stacked.
-            self.gate_weight = [
-                torch.cat([e.cell.weight_ih, e.cell.weight_hh], 1)[order].T.contiguous()
-                for e in encoders
-            ]
-            self.gate_bias = [(e.cell.bias_ih + e.cell.bias_hh)[order] for e in encoders]
+            # [e, h] [2, A, E + H] @ [2, E + H, 4H]: input and hidden gate weights stacked.
+            self.gate_weight = torch.stack(
+                [torch.cat([e.cell.weight_ih, e.cell.weight_hh], 1).T for e in encoders]
+            ).contiguous()
+            self.gate_bias = torch.stack(
+                [(e.cell.bias_ih + e.cell.bias_hh) for e in encoders]
+            ).unsqueeze(1)
             self.out_weight = torch.stack([e.out.weight.T for e in encoders]).contiguous()
             self.out_bias = torch.stack([e.out.bias for e in encoders]).unsqueeze(1)
-        self.hidden_dim = hidden
+        self.hidden_dim = encoders[0].hidden_dim
         self.embed_dim = embed[0].out_features
         self.dt = model.config.dt
 
@@ -104,20 +98,13 @@ class EncoderPair:
 
     def _step(self, position: Tensor, velocity: Tensor, h: Tensor, c: Tensor) -> PairState:
         x = torch.cat([position, velocity], -1)
-        embedded = torch.addmm(self.embed_bias, x, self.embed_weight).relu_()  # [A, 2E]
-        hidden, width = self.hidden_dim, self.embed_dim
-        h_new, c_new = torch.empty_like(h), torch.empty_like(c)
-        # One GEMM per encoder: a batched matmul of the two ([2, A, E + H] @ [2, E + H, 4H])
-        # runs each batch entry on one thread and is slower on two cores than two GEMMs.
-        for e in range(2):
-            inputs = torch.cat([embedded[:, e * width : (e + 1) * width], h[e]], -1)
-            gates = torch.addmm(self.gate_bias[e], inputs, self.gate_weight[e])
-            ifo = gates[:, : 3 * hidden].sigmoid_()
-            g = gates[:, 3 * hidden :].tanh_()
-            cell = torch.mul(ifo[:, hidden : 2 * hidden], c[e], out=c_new[e])
-            cell.addcmul_(ifo[:, :hidden], g)
-            torch.tanh(cell, out=h_new[e]).mul_(ifo[:, 2 * hidden :])
-        return h_new, c_new
+        embedded = torch.addmm(self.embed_bias, x, self.embed_weight).relu_()
+        embedded = embedded.view(-1, 2, self.embed_dim).transpose(0, 1)  # [2, A, E]
+        gates = torch.baddbmm(self.gate_bias, torch.cat([embedded, h], -1), self.gate_weight)
+        i, f, g, o = gates.chunk(4, -1)  # nn.LSTMCell's gate order
+        c = torch.sigmoid(f).mul_(c).add_(torch.sigmoid(i).mul_(g.tanh_()))
+        h = torch.sigmoid(o).mul_(torch.tanh(c))
+        return h, c
 
     def codes(self, state: PairState) -> Tensor:
         """``[2, A, code_dim]`` agent codes (goal encoder's, collision encoder's)."""
