@@ -29,6 +29,7 @@ import torch
 from nsp_env.datasets.windows import OBS_LEN, PEDESTRIAN, WindowBatch, finite_difference_velocity
 from nsp_env.models.networks import NSPModel
 from nsp_env.models.window_rollout import Forces, rollout_windows
+from nsp_env.training.trainer import scene_distances
 
 #: Forces in a crossing window: free space, so no F_env.
 CROSSING_FORCES = Forces(collision=True, environment=False)
@@ -119,6 +120,26 @@ def crossing_windows(
     )
 
 
+def _predicted_pairs(
+    pred: torch.Tensor,
+    batch: WindowBatch,
+    collision_distance: torch.Tensor,
+    obs_len: int,
+    one_side: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(agent, other, predicted frame index, 2r) of every predicted-neighbour edge inside the
+    predicted frames; ``one_side`` keeps each unordered pair once (agent < other). A pair's 2r
+    is the mean of its two agents' values."""
+    frame = batch.neighbour_frame
+    keep = (frame >= obs_len) & (frame < obs_len + pred.shape[1]) & batch.neighbour_is_predicted
+    if one_side:
+        keep &= batch.neighbour_agent < batch.neighbour_index
+    e = keep.nonzero(as_tuple=True)[0]
+    agent, other = batch.neighbour_agent[e], batch.neighbour_index[e]
+    per_agent = collision_distance[batch.scene_index]
+    return agent, other, frame[e] - obs_len, 0.5 * (per_agent[agent] + per_agent[other])
+
+
 def overlap_depths(
     pred: torch.Tensor, batch: WindowBatch, collision_distance: torch.Tensor, obs_len: int = OBS_LEN
 ) -> torch.Tensor:
@@ -128,18 +149,9 @@ def overlap_depths(
     ``collision_distance`` 2r per ``batch.scene_names`` entry (a pair uses the mean of its two
     agents' values). Each unordered pair appears twice, once from each side.
     """
-    last = obs_len + pred.shape[1]
-    e = (
-        (batch.neighbour_frame >= obs_len)
-        & (batch.neighbour_frame < last)
-        & batch.neighbour_is_predicted
-    ).nonzero(as_tuple=True)[0]
-    agent, other = batch.neighbour_agent[e], batch.neighbour_index[e]
-    frame = batch.neighbour_frame[e] - obs_len
+    agent, other, frame, threshold = _predicted_pairs(pred, batch, collision_distance, obs_len)
     # +1e-6 units^2 keeps the gradient of the distance finite for coincident points.
     d = ((pred[agent, frame] - pred[other, frame]).square().sum(-1) + 1e-6).sqrt()
-    per_agent = collision_distance[batch.scene_index]
-    threshold = 0.5 * (per_agent[agent] + per_agent[other])
     return torch.relu(threshold - d)
 
 
@@ -156,23 +168,14 @@ def pair_collision_rate(
 ) -> float:
     """Fraction of same-window pairs whose discs overlap in some predicted frame (R_col of the
     crossing windows)."""
-    last = obs_len + pred.shape[1]
-    e = (
-        (batch.neighbour_frame >= obs_len)
-        & (batch.neighbour_frame < last)
-        & batch.neighbour_is_predicted
-        & (batch.neighbour_agent < batch.neighbour_index)
-    ).nonzero(as_tuple=True)[0]
-    if e.numel() == 0:
+    agent, other, frame, threshold = _predicted_pairs(
+        pred, batch, collision_distance, obs_len, one_side=True
+    )
+    if agent.numel() == 0:
         return 0.0
-    agent, other = batch.neighbour_agent[e], batch.neighbour_index[e]
-    frame = batch.neighbour_frame[e] - obs_len
-    d = torch.linalg.vector_norm(pred[agent, frame] - pred[other, frame], dim=-1)
-    per_agent = collision_distance[batch.scene_index]
-    hit = d < 0.5 * (per_agent[agent] + per_agent[other])
-    pair = agent * batch.num_agents + other
-    pairs, inverse = torch.unique(pair, return_inverse=True)
-    any_hit = torch.zeros(pairs.numel()).scatter_reduce_(0, inverse, hit.float(), "amax")
+    hit = torch.linalg.vector_norm(pred[agent, frame] - pred[other, frame], dim=-1) < threshold
+    _, pair = torch.unique(agent * batch.num_agents + other, return_inverse=True)
+    any_hit = torch.zeros(int(pair.max()) + 1).scatter_reduce_(0, pair, hit.float(), "amax")
     return float(any_hit.mean())
 
 
@@ -204,7 +207,7 @@ class CrossingObjective:
 
     def distance(self, batch: WindowBatch) -> torch.Tensor:
         """2r per scene of ``batch``, units."""
-        return torch.tensor([self.distances[n] for n in batch.scene_names])
+        return scene_distances(self.distances, batch)
 
     def epoch_batches(self, epoch: int, n_batches: int) -> list[WindowBatch]:
         """``n_batches`` batches of crossing windows for one epoch (seeded by the epoch)."""

@@ -13,7 +13,7 @@ import torch
 
 from nsp_env.evaluation.sdd import evaluate_sdd, format_table
 from nsp_env.io import atomic_write_text
-from nsp_env.models.checkpoint import load_nsp, save_nsp
+from nsp_env.models.checkpoint import load_nsp, read_header, save_nsp
 from nsp_env.models.registry import CHECKPOINT_DIR, resolve_checkpoint
 from nsp_env.training.data import first_windows, load_eth_ucy, load_sdd, sdd_fields
 from nsp_env.training.pipeline import describe_data
@@ -41,7 +41,7 @@ def _run_command(run: Path, name: str, default: str) -> str:
     for stage in ("goal", "collision", "cvae"):
         path = run / stage / "best.safetensors"
         if path.exists():
-            card = load_nsp(path)[2]
+            card = json.loads(read_header(path).get("card", "{}"))  # no weights needed
             # A CVAE card starts as a copy of its source's; its own command sits under "cvae".
             command = card.get("cvae", {}).get("command") if stage == "cvae" else None
             command = command or card.get("command", "nsp-env train")

@@ -210,6 +210,14 @@ def mean_intrusion(
     return float(_intrusion(pred, batch, collision_distance, obs_len).sum()) / pred[..., 0].numel()
 
 
+def scene_distances(collision_distance: dict[str, float], batch: WindowBatch) -> torch.Tensor:
+    """2r per ``batch.scene_names`` entry, from a scene name -> 2r mapping (px)."""
+    missing = sorted(set(batch.scene_names) - set(collision_distance))
+    if missing:
+        raise ValueError(f"collision_distance lacks the scenes {missing}")
+    return torch.tensor([collision_distance[n] for n in batch.scene_names])
+
+
 def stage_forces(stage: str) -> Forces:
     """Forces active in a stage."""
     return Forces(collision=False, environment=False) if stage == "goal" else Forces()
@@ -281,12 +289,7 @@ def train_stage(
         )
 
     def distances(batch: WindowBatch) -> torch.Tensor | None:
-        if weight == 0:
-            return None
-        missing = sorted(set(batch.scene_names) - set(collision_distance))
-        if missing:
-            raise ValueError(f"collision_distance lacks the scenes {missing}")
-        return torch.tensor([collision_distance[n] for n in batch.scene_names])
+        return None if weight == 0 else scene_distances(collision_distance, batch)
 
     train_distance, val_distance = distances(train), distances(val)
     out_dir.mkdir(parents=True, exist_ok=True)
