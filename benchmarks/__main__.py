@@ -111,7 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--agents", type=int, nargs="+", default=None, help="N values (B = 1)")
     parser.add_argument("--envs", type=int, nargs="+", default=None, help="B values (N = 200)")
-    parser.add_argument("--models", nargs="+", default=["nsp", "sf25"])
+    parser.add_argument(
+        "--models",
+        nargs="+",
+        default=["nsp", "nsp-bf16", "sf25"],
+        help="crowd models; nsp-bf16 = NSP with bfloat16 matrix products (opt-in)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="N <= 1000, B <= 8, no training")
     parser.add_argument(

@@ -7,6 +7,10 @@ simulator = `CrowdSimulator.step`: physics + solid walls + pymunk contacts + the
 
 The scene is the benchmark hall of `benchmarks.scenario` (constant density, 200 agents per
 1000 x 1000 px); all B environments start from the same seeded starts and goals.
+
+Models: the crowd model names of `nsp_env.crowd_models` ("nsp", "sf25", ...), and "nsp-bf16",
+the NSP networks with ``CrowdConfig.network_precision = "bfloat16"`` (opt-in; the targets are
+float32).
 """
 
 from __future__ import annotations
@@ -25,8 +29,14 @@ def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
     from nsp_env.physics import step
 
     world = scenario.nsp_env_scene(n_agents)
-    config = CrowdConfig(n_agents=n_agents, max_steps=10**9, on_goal="respawn")
-    source, force_config = make_crowd_model(model, world, config)
+    crowd, _, precision = model.partition("-bf")
+    config = CrowdConfig(
+        n_agents=n_agents,
+        max_steps=10**9,
+        on_goal="respawn",
+        network_precision="bfloat16" if precision == "16" else "float32",
+    )
+    source, force_config = make_crowd_model(crowd, world, config)
     sim = CrowdSimulator(
         world, config, n_envs=n_envs, crowd_model=source, force_config=force_config
     )

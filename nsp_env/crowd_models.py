@@ -76,7 +76,8 @@ def make_crowd_model(
                 f"the NSP checkpoint was trained at dt = {model.config.dt} s; run the crowd "
                 f"at that time step (CrowdConfig.dt is {config.dt} s)"
             )
-        return NSPCrowdModel(model), model.config.force_config(max_desired_speed=cap_px)
+        crowd = NSPCrowdModel(model, precision=config.network_precision)
+        return crowd, model.config.force_config(max_desired_speed=cap_px)
     raise ValueError(
         f"unknown crowd model {name!r}; choose one of {', '.join(CROWD_MODELS)} "
         "or nsp:<checkpoint name or .safetensors path>"

@@ -789,3 +789,8 @@ def test_cli_bad_option_value(case: str, capsys, tmp_path: Path, monkeypatch) ->
     assert re.search(r"nsp-env( \w+)?: error: .*" + message, err), err
     assert "Traceback" not in err
     assert not (tmp_path / "nsp_env_demo").exists()
+
+
+def test_unknown_network_precision_is_refused() -> None:
+    with pytest.raises(ValueError, match="network_precision must be 'float32' or 'bfloat16'"):
+        CrowdConfig(network_precision="float16")

@@ -5,6 +5,7 @@ and social-force crowds) and for the simulator with NSP's stochastic CVAE alpha.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import pickle
 
 import numpy as np
@@ -238,3 +239,23 @@ def test_contact_detector_round_trip(mode: str) -> None:
             assert torch.equal(ca, cb)
             torch.testing.assert_close(pa, pb, rtol=0, atol=0.05)
             torch.testing.assert_close(va, vb, rtol=0, atol=0.5)
+
+
+def test_bfloat16_networks_are_seeded_and_stay_near_float32() -> None:
+    """The opt-in bf16 products keep episodes reproducible and close to the float32 crowd."""
+
+    def episode(precision: str) -> list:
+        config = dataclasses.replace(CONFIG, network_precision=precision)
+        env = crowd_v0.parallel_env(
+            scene="plaza", n_agents=N_AGENTS, learned_agents=LEARNED, config=config
+        )
+        env.reset(seed=7)
+        return run(env, STEPS, 1)
+
+    fast = episode("bfloat16")
+    assert_identical(fast, episode("bfloat16"))
+    # state() is in metres: over 16 steps (6.4 s) bf16 rounding moves agents by millimetres to
+    # centimetres (measured 1.2 cm), not by the decimetres a different decision would; and it
+    # does move them (the option takes effect).
+    drift = float(np.abs(fast[-1][-1] - episode("float32")[-1][-1]).max())
+    assert 0 < drift < 0.1, drift

@@ -6,9 +6,11 @@ import pytest
 import torch
 
 from nsp_env.models import fused
+from nsp_env.models.checkpoint import load_nsp
 from nsp_env.models.config import NSPConfig
 from nsp_env.models.fused import EncoderPair, NSPInference, blocked_rows
 from nsp_env.models.networks import NSPModel
+from nsp_env.models.registry import resolve_checkpoint
 
 
 @pytest.fixture
@@ -70,3 +72,46 @@ def test_blocked_rows_splits_and_joins():
 
     torch.testing.assert_close(blocked_rows(double, x, block=4), 2 * x)
     assert calls == [4, 4, 2]
+
+
+def test_bfloat16_inference_stays_within_bf16_rounding():
+    """The opt-in bf16 products change tau and k_nj by about bf16's rounding, not more (on the
+    shipped crowd model, with inputs at the scale of its training windows)."""
+    model, _, _ = load_nsp(resolve_checkpoint("sdd_crowd"))
+    exact, fast = NSPInference(model), NSPInference(model, precision="bfloat16")
+    n, p = 40, 300  # 300 pairs: padded to 512 rows inside, then cut back
+    g = torch.Generator().manual_seed(2)
+    velocity = 30 * torch.randn(n, 2, generator=g)  # px/s, about 1 m/s
+    position = 2 * velocity + 5 * torch.randn(n, 2, generator=g)  # px from the window origin
+    state_exact = exact.encoders.initial_state(n, position)
+    state_fast = fast.encoders.initial_state(n, position)
+    for _ in range(4):
+        state_exact = exact.encoders.step(position, velocity, state_exact)
+        state_fast = fast.encoders.step(position, velocity, state_fast)
+    assert state_fast[1].dtype == torch.float32  # the cell state stays float32
+    # h in (-1, 1): rounding moves a few units far more than the rest (measured mean 7e-4).
+    assert float((state_fast[0] - state_exact[0]).abs().mean()) < 5e-3
+    pair_agent = torch.randint(0, n, (p,), generator=g)
+    neighbour = torch.cat(
+        [
+            position[pair_agent] + 40 * torch.randn(p, 2, generator=g),
+            30 * torch.randn(p, 2, generator=g),
+        ],
+        1,
+    )
+    codes_exact, codes_fast = exact.encoders.codes(state_exact), fast.encoders.codes(state_fast)
+    tau_exact = exact.tau(codes_exact[0], position)
+    tau_fast = fast.tau(codes_fast[0], position)
+    k_exact = exact.k(codes_exact[1], pair_agent, neighbour)
+    k_fast = fast.k(codes_fast[1], pair_agent, neighbour)
+    assert tau_fast.dtype == k_fast.dtype == torch.float32
+    assert k_fast.shape == (p,)
+    torch.testing.assert_close(tau_fast, tau_exact, rtol=2e-2, atol=0)
+    k_scale = model.config.k_a
+    assert float((k_fast - k_exact).abs().max()) < 2e-2 * k_scale
+    assert fast.k(codes_fast[1], pair_agent[:0], neighbour[:0]).shape == (0,)
+
+
+def test_unknown_precision_is_named(model):
+    with pytest.raises(ValueError, match="unknown network precision 'float16'.*bfloat16"):
+        NSPInference(model, precision="float16")

@@ -85,6 +85,9 @@ class CrowdConfig:
         walls: "solid" keeps discs out of obstacle pixels (`nsp_env.physics.walls`); "none"
             leaves only the paper's soft F_env.
         dt: time step, s (NSP is trained at 0.4 s).
+        network_precision: matrix products of the NSP networks, "float32" or "bfloat16"
+            (opt-in: about 2x faster steps on CPUs with AMX / AVX512-BF16, theta within bf16
+            rounding; state and outputs stay float32; docs/performance.md).
     """
 
     n_agents: int = 50
@@ -98,6 +101,7 @@ class CrowdConfig:
     contact_mode: Literal["sense", "resolve"] = "sense"
     walls: Literal["solid", "none"] = "solid"
     dt: float = 0.4
+    network_precision: Literal["float32", "bfloat16"] = "float32"
     spawn: SpawnConfig = dataclasses.field(default_factory=SpawnConfig)
     observation: ObservationConfig = dataclasses.field(default_factory=ObservationConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
@@ -119,6 +123,10 @@ class CrowdConfig:
             )
         if self.walls not in ("solid", "none"):
             raise ValueError(f"walls must be 'solid' or 'none', got {self.walls!r}")
+        if self.network_precision not in ("float32", "bfloat16"):
+            raise ValueError(
+                f"network_precision must be 'float32' or 'bfloat16', got {self.network_precision!r}"
+            )
         for name in ("goal_radius_m", "max_acceleration_mps2", "dt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

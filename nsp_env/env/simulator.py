@@ -375,10 +375,9 @@ class CrowdSimulator:
             # a last clamp keeps centres on the map where a gap is narrower than a disc.
             alive = new.alive
             position, velocity = self.walls.keep_on_map(new.position, new.velocity, alive)
-            for _ in range(2):
-                position, velocity = self.walls.project(
-                    position, velocity, self._wall_radius, alive
-                )
+            position, velocity = self.walls.project(
+                position, velocity, self._wall_radius, alive, passes=2
+            )
             position, velocity = self.walls.keep_on_map(position, velocity, alive)
             new = new.replace(position=position, velocity=velocity)
         if self.contact_mode is ContactMode.RESOLVE:

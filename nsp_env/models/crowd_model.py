@@ -40,15 +40,16 @@ def straight_history(
 class NSPCrowdModel:
     """A `ParameterSource` backed by a trained `NSPModel` (batched over all agents).
 
-    Inference runs through `NSPInference` (both encoders in one op, blocked decoders); the
-    encoders' state is ``encoder_state`` = (h, c), each ``[2, B * N, H]`` (goal, collision).
+    Inference runs through `NSPInference` (both encoders in one op, blocked decoders; matrix
+    products in ``precision``, "float32" or the opt-in "bfloat16"); the encoders' state is
+    ``encoder_state`` = (h, c), each ``[2, B * N, H]`` (goal, collision).
     """
 
-    def __init__(self, model: NSPModel, window: int = 12):
+    def __init__(self, model: NSPModel, window: int = 12, precision: str = "float32"):
         self.model = model.eval()
         self.config = model.config
         self.window = int(window)
-        self.inference = NSPInference(self.model)
+        self.inference = NSPInference(self.model, precision)
         self._history: Tensor | None = None
 
     # -- state -----------------------------------------------------------------------------

@@ -10,6 +10,13 @@ faults then cost more than the arithmetic.
 
 The weights are copied from the trained modules at construction (inference only; training uses
 the modules themselves). Results match the modules to float32 rounding (tests check 1e-5).
+
+``precision="bfloat16"`` (opt-in) runs the matrix products of the LSTM gates and the MLPs in
+bfloat16: their weights are stored in bf16 and their inputs rounded to it. The 2- and 4-input
+first layers (whose bf16 kernels cost more in call overhead than they save), the LSTM cell
+state, the gate nonlinearities and the outputs (tau, k_nj) stay float32. On CPUs with AMX or
+AVX512-BF16 the large products run 3-5x faster; elsewhere bf16 is emulated and slower. theta
+moves by about bf16's rounding (docs/performance.md has the measured effect).
 """
 
 from __future__ import annotations
@@ -27,6 +34,23 @@ BLOCK_ROWS = 2048
 #: (h, c), each ``[2, A, H]``: index 0 is the Goal-Network encoder, 1 the Collision-Network's.
 PairState = tuple[Tensor, Tensor]
 
+#: Matrix-product precisions of the inference kernels, by name.
+PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+#: Products with at least this many weights (in x out) run in the chosen precision: all but the
+#: 2- and 4-input embeddings, whose bf16 oneDNN call costs about 35 us against 7 us in float32
+#: (200 x 4 x 64). Keeping whole MLPs in one dtype avoids converting their activations.
+LARGE_PRODUCT = 512
+
+
+def precision_dtype(precision: str) -> torch.dtype:
+    """The torch dtype of a ``precision`` name, with an error that lists the choices."""
+    if precision not in PRECISIONS:
+        raise ValueError(
+            f"unknown network precision {precision!r}; choose one of {', '.join(PRECISIONS)}"
+        )
+    return PRECISIONS[precision]
+
 
 def blocked_rows(fn: Callable[..., Tensor], *rows: Tensor, block: int = BLOCK_ROWS) -> Tensor:
     """``fn(*rows)`` on row blocks of the ``[R, ...]`` tensors, concatenated (one call if small)."""
@@ -42,34 +66,62 @@ class InferenceMLP:
     Holds the layers' weights (not closures), so simulators that use it pickle and deep-copy.
     """
 
-    def __init__(self, layers: nn.Sequential):
-        self.steps = [(m.weight, m.bias) if isinstance(m, nn.Linear) else None for m in layers]
+    def __init__(self, layers: nn.Sequential, dtype: torch.dtype = torch.float32):
+        self.steps: list[tuple[Tensor, Tensor] | None] = []
+        for m in layers:
+            if isinstance(m, nn.Linear):
+                large = m.in_features * m.out_features >= LARGE_PRODUCT
+                layer_dtype = dtype if large else torch.float32
+                self.steps.append(
+                    (m.weight.detach().to(layer_dtype), m.bias.detach().to(layer_dtype))
+                )
+            else:
+                self.steps.append(None)
 
     def __call__(self, x: Tensor) -> Tensor:
+        """The float32 output (each layer's input is rounded to that layer's dtype)."""
         for weights in self.steps:
-            x = x.relu_() if weights is None else torch.nn.functional.linear(x, *weights)
-        return x
+            if weights is None:
+                x = x.relu_()
+            else:
+                x = torch.nn.functional.linear(x.to(weights[0].dtype), *weights)
+        return x.float()
+
+
+def _sigmoid_gate_order(weight: Tensor) -> Tensor:
+    """nn.LSTMCell's gate rows (i, f, g, o) as (i, f, o, 2 g) (see `EncoderPair`)."""
+    i, f, g, o = weight.chunk(4, 0)
+    return torch.cat([i, f, o, 2.0 * g], 0)
 
 
 class EncoderPair:
     """The two agent encoders of an `NSPModel` stepped together (paper Fig. 2, spec 2.1-2.2)."""
 
-    def __init__(self, model: NSPModel):
+    def __init__(self, model: NSPModel, dtype: torch.dtype = torch.float32):
         encoders: tuple[AgentEncoder, AgentEncoder] = (model.goal.encoder, model.collision.encoder)
         with torch.no_grad():
             embed = [e.embed[0] for e in encoders]
             # x [A, 4] @ [4, 2E] -> both embeddings at once.
             self.embed_weight = torch.cat([m.weight for m in embed]).T.contiguous()
             self.embed_bias = torch.cat([m.bias for m in embed])
-            # [e, h] [2, A, E + H] @ [2, E + H, 4H]: input and hidden gate weights stacked.
+            # [e, h] [2, A, E + H] @ [2, E + H, 4H]: input and hidden gate weights stacked,
+            # gates reordered from nn.LSTMCell's (i, f, g, o) to (i, f, o, g) with the g rows
+            # doubled, so that one in-place sigmoid over the contiguous gate block gives
+            # sigma(i), sigma(f), sigma(o) and tanh(g) = 2 sigma(2 g) - 1. (tanh and sigmoid on
+            # strided gate slices take 3-5x longer than on a contiguous block.)
             self.gate_weight = torch.stack(
-                [torch.cat([e.cell.weight_ih, e.cell.weight_hh], 1).T for e in encoders]
+                [
+                    _sigmoid_gate_order(torch.cat([e.cell.weight_ih, e.cell.weight_hh], 1)).T
+                    for e in encoders
+                ]
             ).contiguous()
             self.gate_bias = torch.stack(
-                [(e.cell.bias_ih + e.cell.bias_hh) for e in encoders]
+                [_sigmoid_gate_order(e.cell.bias_ih + e.cell.bias_hh) for e in encoders]
             ).unsqueeze(1)
             self.out_weight = torch.stack([e.out.weight.T for e in encoders]).contiguous()
             self.out_bias = torch.stack([e.out.bias for e in encoders]).unsqueeze(1)
+            self.gate_weight, self.gate_bias = self.gate_weight.to(dtype), self.gate_bias.to(dtype)
+        self.dtype = dtype
         self.hidden_dim = encoders[0].hidden_dim
         self.embed_dim = embed[0].out_features
         self.dt = model.config.dt
@@ -100,10 +152,11 @@ class EncoderPair:
         x = torch.cat([position, velocity], -1)
         embedded = torch.addmm(self.embed_bias, x, self.embed_weight).relu_()
         embedded = embedded.view(-1, 2, self.embed_dim).transpose(0, 1)  # [2, A, E]
-        gates = torch.baddbmm(self.gate_bias, torch.cat([embedded, h], -1), self.gate_weight)
-        i, f, g, o = gates.chunk(4, -1)  # nn.LSTMCell's gate order
-        c = torch.sigmoid(f).mul_(c).add_(torch.sigmoid(i).mul_(g.tanh_()))
-        h = torch.sigmoid(o).mul_(torch.tanh(c))
+        inputs = torch.cat([embedded, h], -1).to(self.dtype)
+        gates = torch.baddbmm(self.gate_bias, inputs, self.gate_weight).float()
+        i, f, o, g = gates.sigmoid_().chunk(4, -1)  # g holds sigma(2 g)
+        c = g.mul(2.0).sub_(1.0).mul_(i).addcmul_(f, c)  # f c + i tanh(g)
+        h = torch.tanh(c).mul_(o)
         return h, c
 
     def codes(self, state: PairState) -> Tensor:
@@ -129,14 +182,19 @@ class EncoderPair:
 class NSPInference:
     """tau and k_nj from an `NSPModel`, with fused encoders and blocked decoders (no autograd)."""
 
-    def __init__(self, model: NSPModel):
+    def __init__(self, model: NSPModel, precision: str = "float32"):
         self.config = model.config
-        self.encoders = EncoderPair(model)
+        self.precision = precision
+        dtype = precision_dtype(precision)
+        self.encoders = EncoderPair(model, dtype)
         goal, collision = model.goal, model.collision
-        self._destination = InferenceMLP(goal.destination)
-        self._goal_decoder = InferenceMLP(goal.decoder)
-        self._neighbour = InferenceMLP(collision.neighbour)
-        self._collision_decoder = InferenceMLP(collision.decoder)
+        self._destination = InferenceMLP(goal.destination, dtype)
+        self._goal_decoder = InferenceMLP(goal.decoder, dtype)
+        self._neighbour = InferenceMLP(collision.neighbour, dtype)
+        self._collision_decoder = InferenceMLP(collision.decoder, dtype)
+        # oneDNN builds (JIT-compiles, about 3 ms) a bf16 kernel for every new matrix shape, and
+        # the number of pairs changes every step: pad it to a multiple of this so shapes repeat.
+        self._pair_rows = 256 if dtype == torch.bfloat16 else 1
 
     def tau(self, goal_code: Tensor, destination: Tensor) -> Tensor:
         """``[A]`` tau = tau_a sigmoid(.) + tau_b, s (paper eq. 4); destination p~_T in px."""
@@ -154,5 +212,10 @@ class NSPInference:
             code = torch.cat([collision_code[agent], self._neighbour(neighbour)], -1)
             return self._collision_decoder(code)
 
-        raw = blocked_rows(decode, pair_agent, neighbour_state).squeeze(-1)
+        n_pairs = pair_agent.shape[0]
+        extra = -n_pairs % self._pair_rows
+        if extra:  # padded rows use agent 0 and are dropped below
+            pair_agent = torch.nn.functional.pad(pair_agent, (0, extra))
+            neighbour_state = torch.nn.functional.pad(neighbour_state, (0, 0, 0, extra))
+        raw = blocked_rows(decode, pair_agent, neighbour_state)[:n_pairs].squeeze(-1)
         return torch.sigmoid(raw).mul_(self.config.k_a).add_(self.config.k_b)

@@ -33,9 +33,11 @@ from nsp_env.scenes.scene import Scene
 class ObstacleField:
     """Summed-area tables of one scene's obstacle and weakly repulsive pixels.
 
-    ``tables`` is ``[3 C, (H + 1) * (W + 1)]`` int64 for the C classes of (obstacle, weak) that
-    have pixels (``classes``): rows 3i + (0, 1, 2) hold the cumulative count, sum of column
-    indices and sum of row indices of class ``classes[i]``, so integer box sums are exact.
+    ``tables`` is ``[(H + 1) * (W + 1), 3 C]`` int64 for the C classes of (obstacle, weak) that
+    have pixels (``classes``): columns 3i + (0, 1, 2) hold the cumulative count, sum of column
+    indices and sum of row indices of class ``classes[i]``, so integer box sums are exact. A
+    table corner's 3 C values are adjacent in memory: one cache line per gathered corner (the
+    tables of a large map are far bigger than the CPU caches).
     """
 
     def __init__(self, obstacle: np.ndarray, weak: np.ndarray, device: str | torch.device = "cpu"):
@@ -52,13 +54,13 @@ class ObstacleField:
         # A class without pixels gets no tables (its sums are zero): 24 bytes per pixel saved.
         # Tables are accumulated in place (no full-map temporaries beyond one plane).
         self.classes = tuple(c for c, mask in enumerate((obstacle, weak)) if mask.any())
-        sat = np.zeros((3 * len(self.classes), h + 1, w + 1), dtype=np.int64)
+        sat = np.zeros((h + 1, w + 1, 3 * len(self.classes)), dtype=np.int64)
         for i, c in enumerate(self.classes):
             mask = (obstacle, weak)[c]
             count, col_sum, row_sum = (
-                sat[3 * i + 0, 1:, 1:],
-                sat[3 * i + 1, 1:, 1:],
-                sat[3 * i + 2, 1:, 1:],
+                sat[1:, 1:, 3 * i + 0],
+                sat[1:, 1:, 3 * i + 1],
+                sat[1:, 1:, 3 * i + 2],
             )
             count[...] = mask
             np.multiply(count, cols, out=col_sum)
@@ -68,7 +70,7 @@ class ObstacleField:
                 np.cumsum(table, axis=1, out=table)
         self.height, self.width = h, w
         self._limit = torch.tensor([float(w), float(h)])  # (col, row) bounds of view boxes
-        self.tables = torch.from_numpy(sat.reshape(len(sat), (h + 1) * (w + 1))).to(device)
+        self.tables = torch.from_numpy(sat.reshape((h + 1) * (w + 1), -1)).to(device)
 
     @classmethod
     def from_scene(cls, scene: Scene, device: str | torch.device = "cpu") -> ObstacleField:
@@ -82,16 +84,12 @@ class ObstacleField:
         One gather for all four corners of all boxes: S(hi) - S(col0, row1) - S(col1, row0) + S(lo).
         """
         stride = self.width + 1
-        corners = torch.stack(
-            [
-                hi[:, 1] * stride + hi[:, 0],
-                hi[:, 1] * stride + lo[:, 0],
-                lo[:, 1] * stride + hi[:, 0],
-                lo[:, 1] * stride + lo[:, 0],
-            ]
-        )  # [4, K]
-        s = self.tables[:, corners]  # [3 C, 4, K]
-        sums = (s[:, 0] - s[:, 1] - s[:, 2] + s[:, 3]).T
+        # Flat corner indices [K, 2, 2]: (hi, lo) row x (hi, lo) column.
+        rows = torch.stack([hi[:, 1], lo[:, 1]], -1) * stride
+        cols = torch.stack([hi[:, 0], lo[:, 0]], -1)
+        corners = rows[:, :, None] + cols[:, None, :]
+        s = self.tables.index_select(0, corners.view(-1)).view(len(lo), 4, self.tables.shape[1])
+        sums = s[:, 0] - s[:, 1] - s[:, 2] + s[:, 3]
         if len(self.classes) == 2:
             return sums
         full = sums.new_zeros(sums.shape[0], 6)

@@ -97,14 +97,15 @@ def _keep_nearest(mask: Tensor, distance: Tensor, k: int, index: Tensor | None =
     return mask & torch.zeros_like(mask).scatter_(-1, nearest, True)
 
 
-def _keep_nearest_packed(row: Tensor, distance: Tensor, k: int, n_rows: int) -> Tensor:
-    """``[P]`` bool: of packed pairs sorted by (row, candidate index), each row's k nearest.
+def _keep_nearest_packed(row: Tensor, distance: Tensor, k: int, n_rows: int) -> Tensor | None:
+    """``[P]`` bool: of packed pairs sorted by (row, candidate index), each row's k nearest;
+    None when no row has more than k (all are kept).
 
     Ties in distance keep the smaller candidate index (stable sorts), as `_keep_nearest` does.
     """
     counts = torch.bincount(row, minlength=n_rows)
     if not bool((counts > k).any()):
-        return torch.ones_like(row, dtype=torch.bool)
+        return None
     by_distance = distance.argsort(stable=True)
     order = by_distance[row[by_distance].argsort(stable=True)]  # by (row, distance, index)
     start = counts.cumsum(0) - counts
@@ -132,19 +133,21 @@ def find_neighbours_dense(
     dx = x[:, :, None] - x[:, None, :]  # r_nj = p_n - p_j
     dy = y[:, :, None] - y[:, None, :]
     d2 = dx * dx + dy * dy  # the same rounding as `in_neighbourhood`
-    # NaN positions (allowed in dead slots) compare False here and never become pairs.
-    flat = (d2 < r_col * r_col).view(-1).nonzero().squeeze(1)
+    close = d2 < r_col * r_col  # NaN positions (allowed in dead slots) compare False
+    close.diagonal(dim1=1, dim2=2).fill_(False)  # j != n
+    if not bool(alive.all()):
+        close &= alive[:, :, None] & alive[:, None, :]
+    flat = close.view(-1).nonzero().squeeze(1)
     row, other = flat // n, flat % n  # row = b * N + n, the flat index of agent n
-    pair_dx, pair_dy, pair_d2 = dx.view(-1)[flat], dy.view(-1)[flat], d2.view(-1)[flat]
+    # One gather for the three pair values (stacked once: cheaper than three index ops).
+    pair_dx, pair_dy, pair_d2 = torch.stack([dx, dy, d2]).view(3, -1).index_select(1, flat)
     v = velocity.reshape(-1, 2)[row]
-    live = alive.reshape(-1)
     keep, _ = in_neighbourhood(pair_dx, pair_dy, v[:, 0], v[:, 1], r_col, omega)
-    keep &= live[row] & live[row - row % n + other] & (row % n != other)
-    row, other, pair_dx, pair_dy, pair_d2 = (
-        t[keep] for t in (row, other, pair_dx, pair_dy, pair_d2)
-    )
+    kept = keep.nonzero().squeeze(1)
+    row, other = torch.stack([row, other]).index_select(1, kept)
+    pair_dx, pair_dy, pair_d2 = torch.stack([pair_dx, pair_dy, pair_d2]).index_select(1, kept)
     nearest = _keep_nearest_packed(row, pair_d2, max_neighbours, b * n)
-    if not bool(nearest.all()):
+    if nearest is not None:
         row, other, pair_dx, pair_dy, pair_d2 = (
             t[nearest] for t in (row, other, pair_dx, pair_dy, pair_d2)
         )

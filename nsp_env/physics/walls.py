@@ -50,17 +50,26 @@ class WallConstraint:
         # Outward normal from a lightly smoothed field (pixel steps make raw gradients jagged),
         # taken on the padded field so that it points away from the map's edge as well.
         grad_y, grad_x = np.gradient(cv2.GaussianBlur(padded, (0, 0), sigmaX=1.5))
-        normal = np.stack([grad_x[1:-1, 1:-1], grad_y[1:-1, 1:-1]], -1)
-        sdf = np.ascontiguousarray(padded[1:-1, 1:-1])
+        # One [H, W, 3] table (signed distance, normal x, normal y): a lookup gathers all
+        # three at the four bilinear corners in one index op.
+        table = np.empty((*obstacle.shape, 3), dtype=np.float32)
+        table[..., 0] = padded[1:-1, 1:-1]
+        table[..., 1] = grad_x[1:-1, 1:-1]
+        table[..., 2] = grad_y[1:-1, 1:-1]
         del grad_x, grad_y, padded
+        normal = table[..., 1:]
         norm = np.linalg.norm(normal, axis=-1, keepdims=True)
         np.divide(normal, np.maximum(norm, 1e-6), out=normal)
         normal[~(norm[..., 0] > 1e-6)] = 0.0
-        del norm
+        del norm, normal
         self.height, self.width = obstacle.shape
         self._size = torch.tensor([float(self.width), float(self.height)])  # (x, y) extent, px
-        self.sdf = torch.from_numpy(sdf).reshape(-1).to(device)
-        self.normal = torch.from_numpy(normal).reshape(-1, 2).to(device)
+        self.table = torch.from_numpy(table.reshape(-1, 3)).to(device)
+
+    @property
+    def sdf(self) -> Tensor:
+        """``[H W]`` signed distance at pixel centres, px (a view of the table)."""
+        return self.table[:, 0]
 
     def lookup(self, position: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """(signed distance px ``[...]``, outward normal ``[..., 2]``, inside-map ``[...]``).
@@ -74,21 +83,17 @@ class WallConstraint:
         x = position[..., 0].clamp(0.0, float(self.width)) - 0.5
         y = position[..., 1].clamp(0.0, float(self.height)) - 0.5
         c0, r0 = torch.floor(x), torch.floor(y)
-        fx, fy = (x - c0).to(self.sdf.dtype), (y - r0).to(self.sdf.dtype)
-        c0, r0 = c0.to(torch.int64), r0.to(torch.int64)
-        sdf = torch.zeros_like(fx)
-        normal = torch.zeros((*fx.shape, 2), dtype=self.normal.dtype, device=fx.device)
-        for dr, dc, weight in (
-            (0, 0, (1 - fx) * (1 - fy)),
-            (0, 1, fx * (1 - fy)),
-            (1, 0, (1 - fx) * fy),
-            (1, 1, fx * fy),
-        ):
-            r = (r0 + dr).clamp(0, self.height - 1)
-            c = (c0 + dc).clamp(0, self.width - 1)
-            index = r * self.width + c
-            sdf = sdf + weight * self.sdf[index]
-            normal = normal + weight.unsqueeze(-1) * self.normal[index]
+        fx, fy = (x - c0).to(self.table.dtype), (y - r0).to(self.table.dtype)
+        # The four corners (r0 + dr, c0 + dc), dr, dc in {0, 1}, as [..., 2, 2] flat indices.
+        rows = torch.stack([r0, r0 + 1], -1).clamp_(0, self.height - 1).to(torch.int64)
+        cols = torch.stack([c0, c0 + 1], -1).clamp_(0, self.width - 1).to(torch.int64)
+        index = rows.unsqueeze(-1) * self.width + cols.unsqueeze(-2)
+        weight_y = torch.stack([1 - fy, fy], -1)
+        weight_x = torch.stack([1 - fx, fx], -1)
+        weight = weight_y.unsqueeze(-1) * weight_x.unsqueeze(-2)  # [..., 2, 2]
+        corners = self.table[index.view(-1)].view(*index.shape, 3)  # [..., 2, 2, 3]
+        values = (weight.unsqueeze(-1) * corners).sum((-3, -2))  # [..., 3]
+        sdf, normal = values[..., 0], values[..., 1:]
         norm = torch.linalg.vector_norm(normal, dim=-1, keepdim=True)
         normal = torch.where(norm > 1e-6, normal / norm.clamp_min(1e-6), 0.0)
         return sdf, normal, inside
@@ -105,6 +110,7 @@ class WallConstraint:
         velocity: Tensor,
         radius_px: float | Tensor,
         alive: Tensor,
+        passes: int = 1,
     ) -> tuple[Tensor, Tensor]:
         """Push discs that overlap obstacles out along the normal; drop inward velocity.
 
@@ -114,6 +120,9 @@ class WallConstraint:
             radius_px: disc radius, px: a scalar, or a per-agent tensor broadcastable to
                 ``[B, N]`` (``[N]`` or ``[B, N]``); each disc is kept its own radius away.
             alive: ``[B, N]`` bool; dead agents are not moved.
+            passes: projections in a row; a second one settles discs that the first pushed
+                into another wall (concave corners). Only discs that start within reach of an
+                obstacle are looked at, in every pass.
         """
         shape = position.shape
         flat_p, flat_v = position.reshape(-1, 2), velocity.reshape(-1, 2)
@@ -123,7 +132,9 @@ class WallConstraint:
             radius = radius.reshape(-1)
         else:
             radius = float(radius_px)
-        # Cheap pre-filter: only discs within reach of an obstacle need the bilinear lookup.
+        # Cheap pre-filter: only discs within reach of an obstacle need the bilinear lookup. A
+        # pass moves a disc by its penetration depth (< radius), so later passes stay within
+        # reach of the same discs.
         near = (self._nearest_sdf(flat_p.detach()) < radius + 1.5) & alive.reshape(-1)
         rows = near.nonzero(as_tuple=True)[0]
         if rows.numel() == 0:
@@ -131,15 +142,20 @@ class WallConstraint:
         if per_agent:
             radius = radius[rows]
         p, v = flat_p[rows], flat_v[rows]
-        sdf, normal, inside = self.lookup(p.detach())
-        depth = (radius - sdf).clamp_min(0.0)
-        active = (depth > 0) & inside
-        if not bool(active.any()):
+        moved = False
+        for _ in range(passes):
+            sdf, normal, inside = self.lookup(p.detach())
+            depth = (radius - sdf).clamp_min(0.0)
+            active = (depth > 0) & inside
+            if not bool(active.any()):
+                break
+            moved = True
+            p = p + torch.where(active.unsqueeze(-1), normal * depth.unsqueeze(-1), 0.0)
+            inward = (v * normal).sum(-1).clamp_max(0.0)
+            v = v - torch.where(active, inward, 0.0).unsqueeze(-1) * normal
+        if not moved:
             return position, velocity
-        push = torch.where(active.unsqueeze(-1), normal * depth.unsqueeze(-1), 0.0)
-        inward = (v * normal).sum(-1).clamp_max(0.0)
-        v = v - torch.where(active, inward, 0.0).unsqueeze(-1) * normal
-        position = flat_p.index_put((rows,), p + push).view(shape)
+        position = flat_p.index_put((rows,), p).view(shape)
         velocity = flat_v.index_put((rows,), v).view(shape)
         return position, velocity
 
