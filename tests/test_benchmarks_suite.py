@@ -38,14 +38,17 @@ def test_step_section_reports_every_config(tmp_path):
         "--models",
         "sf25",
         "nsp",
+        "nsp-bf16",
         tmp_path=tmp_path,
     )
     rows = report["step"]
     assert [(r["model"], r["N"], r["B"]) for r in rows] == [
         ("sf25", 50, 1),
         ("nsp", 50, 1),
+        ("nsp-bf16", 50, 1),
         ("sf25", 200, 2),
         ("nsp", 200, 2),
+        ("nsp-bf16", 200, 2),
     ]
     for row in rows:
         assert "error" not in row, row

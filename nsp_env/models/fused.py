@@ -2,11 +2,11 @@
 
 Simulation runs the Goal- and Collision-Network encoders on the same input (p~, v) every step.
 `EncoderPair` stacks their weights so that one step of both is one embedding matmul, one batched
-matmul for both LSTM gate sets (input and hidden weights concatenated, K = E + H) and one set
-of pointwise gate ops, instead of two `nn.LSTMCell` calls of two matmuls each. Large batches are
-processed in row blocks (`blocked_rows`) so that activations stay a few MB: one [16k, 512]
-float32 activation is 32 MB, which glibc maps and unmaps on every allocation, and the page
-faults then cost more than the arithmetic.
+matmul for both LSTM gate sets (input and hidden weights and the bias concatenated, K = E + H + 1)
+and one set of pointwise gate ops, instead of two `nn.LSTMCell` calls of two matmuls each. Large
+batches are processed in row blocks (`blocked_rows`) so that activations stay a few MB: one
+[16k, 512] float32 activation is 32 MB, which glibc maps and unmaps on every allocation, and the
+page faults then cost more than the arithmetic.
 
 The weights are copied from the trained modules at construction (inference only; training uses
 the modules themselves). Results match the modules to float32 rounding (tests check 1e-5).
@@ -104,23 +104,34 @@ class EncoderPair:
             # x [A, 4] @ [4, 2E] -> both embeddings at once.
             self.embed_weight = torch.cat([m.weight for m in embed]).T.contiguous()
             self.embed_bias = torch.cat([m.bias for m in embed])
-            # [e, h] [2, A, E + H] @ [2, E + H, 4H]: input and hidden gate weights stacked,
-            # gates reordered from nn.LSTMCell's (i, f, g, o) to (i, f, o, g) with the g rows
-            # doubled, so that one in-place sigmoid over the contiguous gate block gives
-            # sigma(i), sigma(f), sigma(o) and tanh(g) = 2 sigma(2 g) - 1. (tanh and sigmoid on
-            # strided gate slices take 3-5x longer than on a contiguous block.)
-            self.gate_weight = torch.stack(
-                [
-                    _sigmoid_gate_order(torch.cat([e.cell.weight_ih, e.cell.weight_hh], 1)).T
-                    for e in encoders
-                ]
-            ).contiguous()
-            self.gate_bias = torch.stack(
-                [_sigmoid_gate_order(e.cell.bias_ih + e.cell.bias_hh) for e in encoders]
-            ).unsqueeze(1)
+            # [e, h, 1] [2, A, E + H + 1] @ [2, E + H + 1, 4H]: input and hidden gate weights
+            # stacked with the summed biases as a last row (a bias operand would be broadcast
+            # into the output first: a full extra pass over the [2, A, 4H] gates, 18 % of the
+            # product at A = 2048). Gates are reordered from nn.LSTMCell's (i, f, g, o) to
+            # (i, f, o, g) with the g rows doubled, so that one in-place sigmoid over the
+            # contiguous gate block gives sigma(i), sigma(f), sigma(o) and tanh(g) =
+            # 2 sigma(2 g) - 1 (tanh and sigmoid on strided gate slices take 3-5x longer).
+            self.gate_weight = (
+                torch.stack(
+                    [
+                        _sigmoid_gate_order(
+                            torch.cat(
+                                [
+                                    e.cell.weight_ih,
+                                    e.cell.weight_hh,
+                                    (e.cell.bias_ih + e.cell.bias_hh)[:, None],
+                                ],
+                                1,
+                            )
+                        ).T
+                        for e in encoders
+                    ]
+                )
+                .contiguous()
+                .to(dtype)
+            )
             self.out_weight = torch.stack([e.out.weight.T for e in encoders]).contiguous()
             self.out_bias = torch.stack([e.out.bias for e in encoders]).unsqueeze(1)
-            self.gate_weight, self.gate_bias = self.gate_weight.to(dtype), self.gate_bias.to(dtype)
         self.dtype = dtype
         self.hidden_dim = encoders[0].hidden_dim
         self.embed_dim = embed[0].out_features
@@ -152,8 +163,9 @@ class EncoderPair:
         x = torch.cat([position, velocity], -1)
         embedded = torch.addmm(self.embed_bias, x, self.embed_weight).relu_()
         embedded = embedded.view(-1, 2, self.embed_dim).transpose(0, 1)  # [2, A, E]
-        inputs = torch.cat([embedded, h], -1).to(self.dtype)
-        gates = torch.baddbmm(self.gate_bias, inputs, self.gate_weight).float()
+        ones = embedded.new_ones(2, embedded.shape[1], 1)  # multiplies the bias row
+        inputs = torch.cat([embedded, h, ones], -1).to(self.dtype)
+        gates = torch.bmm(inputs, self.gate_weight).float()
         i, f, o, g = gates.sigmoid_().chunk(4, -1)  # g holds sigma(2 g)
         c = g.mul(2.0).sub_(1.0).mul_(i).addcmul_(f, c)  # f c + i tanh(g)
         h = torch.tanh(c).mul_(o)

@@ -71,6 +71,7 @@ class ObstacleField:
         self.height, self.width = h, w
         self._limit = torch.tensor([float(w), float(h)])  # (col, row) bounds of view boxes
         self.tables = torch.from_numpy(sat.reshape((h + 1) * (w + 1), -1)).to(device)
+        self._weights: dict[tuple, Tensor | None] = {}
 
     @classmethod
     def from_scene(cls, scene: Scene, device: str | torch.device = "cpu") -> ObstacleField:
@@ -78,8 +79,8 @@ class ObstacleField:
         return _field_of(scene, str(device))
 
     def box_sums(self, lo: Tensor, hi: Tensor) -> Tensor:
-        """``[K, 6]`` int64 sums over the boxes [lo, hi) (``[K, 2]`` clipped (col, row) corners):
-        (count, sum of columns, sum of rows) of obstacle pixels, then of weak pixels.
+        """``[K, 3 C]`` int64 sums over the boxes [lo, hi) (``[K, 2]`` clipped (col, row)
+        corners): (count, sum of columns, sum of rows) of each class in ``classes``.
 
         One gather for all four corners of all boxes: S(hi) - S(col0, row1) - S(col1, row0) + S(lo).
         """
@@ -89,13 +90,7 @@ class ObstacleField:
         cols = torch.stack([hi[:, 0], lo[:, 0]], -1)
         corners = rows[:, :, None] + cols[:, None, :]
         s = self.tables.index_select(0, corners.view(-1)).view(len(lo), 4, self.tables.shape[1])
-        sums = s[:, 0] - s[:, 1] - s[:, 2] + s[:, 3]
-        if len(self.classes) == 2:
-            return sums
-        full = sums.new_zeros(sums.shape[0], 6)
-        for i, c in enumerate(self.classes):
-            full[:, 3 * c : 3 * c + 3] = sums[:, 3 * i : 3 * i + 3]
-        return full
+        return s[:, 0] - s[:, 1] - s[:, 2] + s[:, 3]
 
     def view_box(self, position: Tensor, velocity: Tensor, r_env: float) -> tuple[Tensor, Tensor]:
         """Clipped integer view boxes as (lo, hi) ``[K, 2]`` (col, row) int64 corners, [lo, hi).
@@ -122,20 +117,39 @@ class ObstacleField:
     ) -> Tensor:
         """F_env for every agent, ``[..., 2]`` px/s^2 (k_env in px^2/s^2, scalar or ``[...]``)."""
         shape = position.shape
+        weights = self._class_weights(lambda_weak, position.dtype, position.device)
+        if weights is None:  # no repelling pixels on this map (or only weak ones, weighted 0)
+            return torch.zeros_like(position)
         flat = position.reshape(-1, 2)
         lo, hi = self.view_box(flat.detach(), velocity.reshape(-1, 2).detach(), r_env)
-        sums = self.box_sums(lo, hi).to(position.dtype).view(-1, 2, 3)  # [K, class, (n, sx, sy)]
+        # [K, class, (n, sum x, sum y)] for the classes that have pixels.
+        sums = self.box_sums(lo, hi).to(position.dtype).view(len(flat), -1, 3)
         count = sums[..., :1]
-        # Centroids of pixel centres (mean index + 0.5) of both classes at once: [K, 2, 2].
+        # Centroids of pixel centres (mean index + 0.5) of every class at once: [K, C, 2].
         centroid = sums[..., 1:] / count.clamp_min(1.0) + 0.5
         delta = flat[:, None, :] - centroid
         dist_sq = (delta * delta).sum(-1, keepdim=True).clamp_min(min_distance**2)
-        weight = torch.tensor([1.0, lambda_weak], dtype=position.dtype, device=position.device)
         # A class with no pixels in the box contributes nothing (weight times count > 0).
-        scale = weight.view(1, 2, 1) * (count > 0) / dist_sq
+        scale = torch.where(count > 0, weights / dist_sq, 0.0)
         force = (delta * scale).sum(1).view(shape)
         k = torch.as_tensor(k_env, dtype=position.dtype, device=position.device)
         return (k.unsqueeze(-1) if k.ndim > 0 else k) * force
+
+    def _class_weights(
+        self, lambda_weak: float, dtype: torch.dtype, device: torch.device
+    ) -> Tensor | None:
+        """``[1, C, 1]`` weights (1 for obstacles, lambda_weak for weak pixels) of ``classes``;
+        None when no class with pixels has a nonzero weight. Cached per (lambda, dtype, device).
+        """
+        key = (float(lambda_weak), dtype, device)
+        if key not in self._weights:
+            values = [(1.0, float(lambda_weak))[c] for c in self.classes]
+            self._weights[key] = (
+                torch.tensor(values, dtype=dtype, device=device).view(1, -1, 1)
+                if any(values)
+                else None
+            )
+        return self._weights[key]
 
 
 @functools.lru_cache(maxsize=16)
