@@ -238,6 +238,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="stage 2: weight lambda_crowd of the overlap loss on crossing windows built from "
         "rotated training tracks (0: the paper's objective; see docs/nsp.md)",
     )
+    p.add_argument(
+        "--refit",
+        action="store_true",
+        help="stages goal / collision: train on the training and the validation videos "
+        "together for exactly --epochs epochs and keep the last one (choose --epochs on a run "
+        "that held the validation videos out; its validation columns are then in-sample)",
+    )
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
     p.add_argument(
@@ -270,6 +277,7 @@ def _run_train(args: argparse.Namespace) -> int:
         goal_model=args.goal_model,
         command=args.command_line,
         kl_weight=args.kl_weight,
+        refit=args.refit,
     )
     return 0
 

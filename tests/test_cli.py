@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from nsp_env.cli import main
-from nsp_env.models.checkpoint import load_nsp
+from nsp_env.models.checkpoint import load_nsp, read_header
 
 SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export", "density", "benchmark"]
 
@@ -92,6 +92,25 @@ def test_train_evaluate_export_smoke(tmp_path: Path, data_root: Path) -> None:
     rows = {r["method"]: r for r in json.loads(result.stdout)["rows"]}
     assert "NSP-SFM deterministic" in rows and "NSP-SFM ultra-sampling (oracle)" in rows
     assert all(torch.isfinite(torch.tensor([r["ade"], r["fde"]])).all() for r in rows.values())
+
+
+@pytest.mark.data
+def test_train_refit_keeps_the_last_epoch_on_train_plus_validation(
+    tmp_path: Path, data_root: Path
+) -> None:
+    """--refit: the validation videos join the training windows, the last epoch is kept and
+    the card says so; without --epochs it is refused."""
+    run = tmp_path / "run"
+    common = ["--stage", "goal", "--out", str(run), "--data", str(data_root)]
+    common += ["--limit-agents", "60", "--refit"]
+    refused = run_cli("train", *common)
+    assert refused.returncode != 0 and "--refit trains one stage" in refused.stderr
+    result = run_cli("train", *common, "--epochs", "2")
+    assert result.returncode == 0, result.stderr[-2000:]
+    info = json.loads((run / "run.json").read_text())
+    assert "refit" in info and info["train_agents"] > 60  # the validation windows joined
+    card = json.loads(read_header(run / "goal" / "best.safetensors")["card"])
+    assert card["epoch"] == 1 and "refit" in card["data"]  # the last of two epochs
 
 
 @pytest.mark.data

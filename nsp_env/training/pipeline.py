@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from nsp_env.datasets.windows import WindowBatch
 from nsp_env.io import atomic_write_text
 from nsp_env.models.checkpoint import load_nsp
 from nsp_env.models.config import NSPConfig
@@ -41,9 +42,11 @@ STAGE_DEFAULTS = {
 CVAE_MAX_MINUTES = {"sdd": 20.0, "eth_ucy": 3.0}
 
 
-def describe_data(dataset: str, fold: str | None) -> str:
+def describe_data(dataset: str, fold: str | None, refit: bool = False) -> str:
     """The training data of a run, for its model card."""
     if dataset == "sdd":
+        if refit:
+            return "NSP SDD windows (train, including the validation videos: a refit)"
         return "NSP SDD windows (train minus validation videos)"
     return (
         f"ETH/UCY Social-GAN leave-one-out fold '{fold}' (train and val folders: the other "
@@ -69,15 +72,34 @@ def run_training(
     goal_model: str = "cvae",
     kl_weight: float = 1.0,
     command: str = "nsp-env train",
+    refit: bool = False,
 ) -> None:
     """Train the requested stage(s) of NSP-SFM into ``out``: on the NSP SDD windows, or on one
-    ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold."""
+    ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold.
+
+    ``refit``: stages 1 and 2 train on the training and validation videos together for exactly
+    ``epochs`` epochs (chosen beforehand on a run that held the validation videos out) and keep
+    the last epoch; no test data is involved in either choice.
+    """
+    if refit and (epochs is None or stage not in ("goal", "collision")):
+        raise ValueError(
+            "--refit trains one stage (--stage goal or collision) for a fixed --epochs, the "
+            "epoch count chosen on a run that held the validation videos out"
+        )
     data = load_training_data(dataset, fold, root)
     out.mkdir(parents=True, exist_ok=True)
     if limit_agents is not None:
-        # Smoke runs: the first windows holding about limit_agents agents of each split.
-        data = {name: (first_windows(batch, limit_agents), f) for name, (batch, f) in data.items()}
+        # Smoke runs: the first windows holding about limit_agents agents of each split (the
+        # sub-batch drops unused scenes, so its tables are re-keyed).
+        data = {
+            name: (small := first_windows(batch, limit_agents), _rekey(fields, batch, small))
+            for name, (batch, fields) in data.items()
+        }
     (train, train_fields), (val, val_fields) = data["train"], data["val"]
+    if refit:
+        both = WindowBatch.concat([train, val])
+        train_fields = {**_rekey(train_fields, train, both), **_rekey(val_fields, val, both)}
+        train = both
     fields = {"train": train_fields, "val": val_fields}
     stages = ["goal", "collision", "cvae"] if stage == "all" else [stage]
     run_info = {
@@ -91,6 +113,12 @@ def run_training(
         "val_videos": list(val.scene_names),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
+    if refit:
+        run_info["refit"] = (
+            f"trained on the training and validation videos for a fixed {epochs} epochs "
+            "(chosen on a run that held the validation videos out); the val_* numbers are "
+            "in-sample"
+        )
     if stage == "goals":
         _train_goal_sampler(
             out,
@@ -147,6 +175,7 @@ def run_training(
                 base.collision_weight if collision_weight is None else collision_weight
             ),
             crowd_weight=base.crowd_weight if crowd_weight is None else crowd_weight,
+            select="last" if refit else "validation",
         )
         started = time.perf_counter()
         best = train_stage(
@@ -157,7 +186,7 @@ def run_training(
             cfg,
             out / name,
             resume=resume,
-            card={"data": describe_data(dataset, fold), **run_info},
+            card={"data": describe_data(dataset, fold, refit), **run_info},
             val_fields=fields["val"],
             collision_distance=collision_distances(dataset, [train, val], root),
         )
@@ -167,6 +196,13 @@ def run_training(
         )
         if math.isinf(best["val_ade"]):
             raise RuntimeError(f"stage {name} produced no checkpoint")
+
+
+def _rekey(fields: dict, batch: WindowBatch, other: WindowBatch) -> dict:
+    """``fields`` keyed by ``batch.scene_index``, re-keyed to ``other``'s indices of the same
+    scene names (scenes ``other`` has and ``batch`` lacks are left out)."""
+    by_name = {batch.scene_names[i]: f for i, f in fields.items()}
+    return {i: by_name[n] for i, n in enumerate(other.scene_names) if n in by_name}
 
 
 def _train_goal_sampler(

@@ -57,6 +57,8 @@ class StageConfig:
             depth beside ADE in model selection. 0 is the paper's objective.
         crowd_agents: pedestrians per crossing window.
         crowd_windows: crossing windows per update (and 8x that many for validation).
+        select: "validation" keeps the epoch with the best validation score; "last" keeps the
+            last epoch (a refit on training + validation videos for a fixed epoch count).
     """
 
     stage: str = "goal"
@@ -70,6 +72,7 @@ class StageConfig:
     crowd_weight: float = 0.0
     crowd_agents: int = 3
     crowd_windows: int = 64
+    select: str = "validation"
 
 
 def append_csv_row(path: Path, row: dict) -> None:
@@ -270,6 +273,8 @@ def train_stage(
     """
     if config.stage not in STAGES:
         raise ValueError(f"stage must be one of {STAGES}, got {config.stage!r}")
+    if config.select not in ("validation", "last"):
+        raise ValueError(f"select must be 'validation' or 'last', got {config.select!r}")
     weight = config.collision_weight if config.stage == "collision" else 0.0
     crowd_weight = config.crowd_weight if config.stage == "collision" else 0.0
     if weight < 0 or crowd_weight < 0:
@@ -378,7 +383,7 @@ def train_stage(
             "wall_s": round(time.perf_counter() - started, 1),
         }
         log_epoch(log_path, row)
-        if score < best.get("val_score", best["val_ade"]):
+        if config.select == "last" or score < best.get("val_score", best["val_ade"]):
             best = {"val_ade": val_ade, "val_fde": val_fde, "val_score": score, "epoch": epoch}
             save_nsp(best_path, model, card={**(card or {}), "stage": config.stage, **best})
         save_last_state(last, epoch, best, optimiser, model=model.state_dict())
