@@ -48,8 +48,8 @@ class NSPParameterSource(NSPCrowdModel):
     whether it is asked before the physics step (fast path) or after ``parameters`` ran.
     """
 
-    def __init__(self, model: NSPModel, window: int = 12):
-        super().__init__(model, window)
+    def __init__(self, model: NSPModel, window: int = 12, precision: str = "float32"):
+        super().__init__(model, window, precision)
         self._synced: Tensor | None = None
 
     @torch.no_grad()
@@ -120,6 +120,8 @@ class NSPPolicy(ForceModelPolicy):
         cvae: the alpha CVAE; needed when ``stochastic``.
         stochastic: add the CVAE's alpha every step (drawn from the environment's generator).
         window: receding-window length, steps (12: NSP's prediction horizon).
+        precision: the networks' matrix products, "float32" or the opt-in "bfloat16"
+            (`nsp_env.models.fused`).
     """
 
     def __init__(
@@ -128,12 +130,13 @@ class NSPPolicy(ForceModelPolicy):
         cvae: AlphaCVAE | None = None,
         stochastic: bool = False,
         window: int = 12,
+        precision: str = "float32",
     ):
         if stochastic and cvae is None:
             raise ValueError(
                 "stochastic=True needs the CVAE; this checkpoint has none (train stage 'cvae')"
             )
-        super().__init__(NSPParameterSource(model, window))
+        super().__init__(NSPParameterSource(model, window, precision))
         self.model = model.eval()
         self.cvae = None if cvae is None else cvae.eval()
         self.stochastic = bool(stochastic)
@@ -147,13 +150,14 @@ class NSPPolicy(ForceModelPolicy):
         stochastic: bool = False,
         window: int = 12,
         device: str | torch.device = "cpu",
+        precision: str = "float32",
     ) -> NSPPolicy:
         """Load a shipped checkpoint by name (``"sdd"``) or a ``.safetensors`` path."""
         from nsp_env.models.checkpoint import load_nsp
         from nsp_env.models.registry import resolve_checkpoint
 
         model, cvae, card = load_nsp(resolve_checkpoint(name_or_path), device=device)
-        policy = cls(model, cvae, stochastic=stochastic, window=window)
+        policy = cls(model, cvae, stochastic=stochastic, window=window, precision=precision)
         policy.card = card
         return policy
 
