@@ -139,13 +139,14 @@ def find_neighbours_dense(
         close &= alive[:, :, None] & alive[:, None, :]
     flat = close.view(-1).nonzero().squeeze(1)
     row, other = flat // n, flat % n  # row = b * N + n, the flat index of agent n
-    # One gather for the three pair values (stacked once: cheaper than three index ops).
-    pair_dx, pair_dy, pair_d2 = torch.stack([dx, dy, d2]).view(3, -1).index_select(1, flat)
-    v = velocity.reshape(-1, 2)[row]
+    # `index_select` gathers (2-3x faster than boolean-mask or advanced indexing here).
+    pair_dx, pair_dy, pair_d2 = (t.view(-1).index_select(0, flat) for t in (dx, dy, d2))
+    v = velocity.reshape(-1, 2).index_select(0, row)
     keep, _ = in_neighbourhood(pair_dx, pair_dy, v[:, 0], v[:, 1], r_col, omega)
     kept = keep.nonzero().squeeze(1)
-    row, other = torch.stack([row, other]).index_select(1, kept)
-    pair_dx, pair_dy, pair_d2 = torch.stack([pair_dx, pair_dy, pair_d2]).index_select(1, kept)
+    row, other, pair_dx, pair_dy, pair_d2 = (
+        t.index_select(0, kept) for t in (row, other, pair_dx, pair_dy, pair_d2)
+    )
     nearest = _keep_nearest_packed(row, pair_d2, max_neighbours, b * n)
     if nearest is not None:
         row, other, pair_dx, pair_dy, pair_d2 = (
