@@ -115,3 +115,9 @@ def test_bfloat16_inference_stays_within_bf16_rounding():
 def test_unknown_precision_is_named(model):
     with pytest.raises(ValueError, match="unknown network precision 'float16'.*bfloat16"):
         NSPInference(model, precision="float16")
+
+
+def test_bfloat16_warns_where_the_cpu_would_emulate_it(model, monkeypatch):
+    monkeypatch.setattr(fused, "_native_bf16", lambda: False)
+    with pytest.warns(RuntimeWarning, match="emulated there and run slower"):
+        NSPInference(model, precision="bfloat16")

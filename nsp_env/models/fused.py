@@ -21,6 +21,7 @@ moves by about bf16's rounding (docs/performance.md has the measured effect).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import torch
@@ -49,7 +50,21 @@ def precision_dtype(precision: str) -> torch.dtype:
         raise ValueError(
             f"unknown network precision {precision!r}; choose one of {', '.join(PRECISIONS)}"
         )
+    if PRECISIONS[precision] == torch.bfloat16 and not _native_bf16():
+        warnings.warn(
+            "network_precision='bfloat16' on a CPU without AMX or AVX512-BF16: the bf16 "
+            "products are emulated there and run slower than float32; use 'float32'",
+            RuntimeWarning,
+            stacklevel=3,
+        )
     return PRECISIONS[precision]
+
+
+def _native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 matrices natively (AMX tiles or AVX512-BF16)."""
+    cpu = torch.cpu
+    checks = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(cpu, name, lambda: False)() for name in checks)
 
 
 def blocked_rows(fn: Callable[..., Tensor], *rows: Tensor, block: int = BLOCK_ROWS) -> Tensor:
