@@ -103,10 +103,12 @@ class InferenceMLP:
         return x.float()
 
 
-def _sigmoid_gate_order(weight: Tensor) -> Tensor:
-    """nn.LSTMCell's gate rows (i, f, g, o) as (i, f, o, 2 g) (see `EncoderPair`)."""
-    i, f, g, o = weight.chunk(4, 0)
-    return torch.cat([i, f, o, 2.0 * g], 0)
+def _gate_matrix(cell: nn.LSTMCell) -> Tensor:
+    """``[E + H + 1, 4H]``: [W_ih, W_hh, b_ih + b_hh] transposed, gate columns reordered from
+    nn.LSTMCell's (i, f, g, o) to (i, f, o, 2 g) (see `EncoderPair`)."""
+    rows = torch.cat([cell.weight_ih, cell.weight_hh, (cell.bias_ih + cell.bias_hh)[:, None]], 1)
+    i, f, g, o = rows.chunk(4, 0)
+    return torch.cat([i, f, o, 2.0 * g], 0).T.contiguous()
 
 
 class EncoderPair:
@@ -126,25 +128,7 @@ class EncoderPair:
             # (i, f, o, g) with the g rows doubled, so that one in-place sigmoid over the
             # contiguous gate block gives sigma(i), sigma(f), sigma(o) and tanh(g) =
             # 2 sigma(2 g) - 1 (tanh and sigmoid on strided gate slices take 3-5x longer).
-            self.gate_weight = (
-                torch.stack(
-                    [
-                        _sigmoid_gate_order(
-                            torch.cat(
-                                [
-                                    e.cell.weight_ih,
-                                    e.cell.weight_hh,
-                                    (e.cell.bias_ih + e.cell.bias_hh)[:, None],
-                                ],
-                                1,
-                            )
-                        ).T
-                        for e in encoders
-                    ]
-                )
-                .contiguous()
-                .to(dtype)
-            )
+            self.gate_weight = torch.stack([_gate_matrix(e.cell) for e in encoders]).to(dtype)
             self.out_weight = torch.stack([e.out.weight.T for e in encoders]).contiguous()
             self.out_bias = torch.stack([e.out.bias for e in encoders]).unsqueeze(1)
         self.dtype = dtype
