@@ -29,12 +29,13 @@ def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
     from nsp_env.physics import step
 
     world = scenario.nsp_env_scene(n_agents)
-    crowd, _, precision = model.partition("-bf")
+    bf16 = model.endswith("-bf16")
+    crowd = model.removesuffix("-bf16")
     config = CrowdConfig(
         n_agents=n_agents,
         max_steps=10**9,
         on_goal="respawn",
-        network_precision="bfloat16" if precision == "16" else "float32",
+        network_precision="bfloat16" if bf16 else "float32",
     )
     source, force_config = make_crowd_model(crowd, world, config)
     sim = CrowdSimulator(

@@ -86,8 +86,9 @@ class CrowdConfig:
             leaves only the paper's soft F_env.
         dt: time step, s (NSP is trained at 0.4 s).
         network_precision: matrix products of the NSP networks, "float32" or "bfloat16"
-            (opt-in: about 2x faster steps on CPUs with AMX / AVX512-BF16, theta within bf16
-            rounding; state and outputs stay float32; docs/performance.md).
+            (opt-in, for CPUs with AMX / AVX512-BF16: 1.5-2x faster steps from N = 1000 or
+            B = 8 up, none at N <= 200; theta within bf16 rounding; state and outputs stay
+            float32; docs/performance.md).
     """
 
     n_agents: int = 50

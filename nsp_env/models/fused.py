@@ -15,8 +15,9 @@ the modules themselves). Results match the modules to float32 rounding (tests ch
 bfloat16: their weights are stored in bf16 and their inputs rounded to it. The 2- and 4-input
 first layers (whose bf16 kernels cost more in call overhead than they save), the LSTM cell
 state, the gate nonlinearities and the outputs (tau, k_nj) stay float32. On CPUs with AMX or
-AVX512-BF16 the large products run 3-5x faster; elsewhere bf16 is emulated and slower. theta
-moves by about bf16's rounding (docs/performance.md has the measured effect).
+AVX512-BF16 the large products ran 2.7-5x faster here (the 512 x 256 decoder layer on 200 rows
+to the gate product); elsewhere bf16 is emulated and slower. theta moves by about bf16's
+rounding (docs/performance.md has the measured effect).
 """
 
 from __future__ import annotations
@@ -127,7 +128,8 @@ class EncoderPair:
             # product at A = 2048). Gates are reordered from nn.LSTMCell's (i, f, g, o) to
             # (i, f, o, g) with the g rows doubled, so that one in-place sigmoid over the
             # contiguous gate block gives sigma(i), sigma(f), sigma(o) and tanh(g) =
-            # 2 sigma(2 g) - 1 (tanh and sigmoid on strided gate slices take 3-5x longer).
+            # 2 sigma(2 g) - 1 (a tanh on a strided [2, 200, 256] gate slice took 0.16 ms,
+            # 5x the 0.03 ms on a contiguous block).
             self.gate_weight = torch.stack([_gate_matrix(e.cell) for e in encoders]).to(dtype)
             self.out_weight = torch.stack([e.out.weight.T for e in encoders]).contiguous()
             self.out_bias = torch.stack([e.out.bias for e in encoders]).unsqueeze(1)

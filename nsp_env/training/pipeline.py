@@ -43,15 +43,15 @@ CVAE_MAX_MINUTES = {"sdd": 20.0, "eth_ucy": 3.0}
 
 
 def describe_data(dataset: str, fold: str | None, refit: bool = False) -> str:
-    """The training data of a run, for its model card."""
+    """The training data of a run, for its model card (``refit``: validation videos included)."""
     if dataset == "sdd":
-        if refit:
-            return "NSP SDD windows (train, including the validation videos: a refit)"
-        return "NSP SDD windows (train minus validation videos)"
-    return (
-        f"ETH/UCY Social-GAN leave-one-out fold '{fold}' (train and val folders: the other "
-        "scenes; test: the held-out scene), in map pixels through Y-net's homographies"
-    )
+        text = "NSP SDD windows (train minus validation videos)"
+    else:
+        text = (
+            f"ETH/UCY Social-GAN leave-one-out fold '{fold}' (train and val folders: the other "
+            "scenes; test: the held-out scene), in map pixels through Y-net's homographies"
+        )
+    return f"{text}; refit: trained on the validation windows too" if refit else text
 
 
 def run_training(
