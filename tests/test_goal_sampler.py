@@ -5,6 +5,7 @@ resumable training stage. Tiny synthetic scenes and windows only (no dataset nee
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -336,9 +337,21 @@ def sampler_histories() -> torch.Tensor:
     )
 
 
+def naive_kmeans(points: torch.Tensor, k: int, iters: int) -> torch.Tensor:
+    """Lloyd's algorithm one cluster at a time, seeded with the first k points."""
+    centres = points[:k].clone()
+    for _ in range(iters):
+        nearest = torch.stack([(points - c).norm(dim=-1) for c in centres]).argmin(0)
+        for j in range(k):
+            if (nearest == j).any():
+                centres[j] = points[nearest == j].mean(0)
+    return centres
+
+
 def test_goal_sampler_shape_seeding_and_walkability() -> None:
+    """Without test-time sampling (0 candidates): the first K walkable of 2K draws."""
     scene = striped_scene()
-    sampler = GoalSampler(new_cvae(), [scene])
+    sampler = GoalSampler(new_cvae(config=dataclasses.replace(SMALL, candidates=0)), [scene])
     history, index = sampler_histories(), torch.zeros(3, dtype=torch.int64)
     k, sigma = 8, 40.0  # a wide z, so that the untrained decoder spreads over several stripes
 
@@ -363,6 +376,32 @@ def test_goal_sampler_shape_seeding_and_walkability() -> None:
     assert (~ok).any() and (ok.sum(0) >= k).all()
     for a in range(3):
         torch.testing.assert_close(goals[:, a], candidates[ok[:, a], a][:k].detach())
+
+
+def test_goal_sampler_condenses_walkable_candidates() -> None:
+    """With test-time sampling: the K goals are the k-means centres of the walkable ones among
+    ``candidates`` draws (the same pipeline and seed), seeded, and spread over the draws."""
+    scene = striped_scene()
+    config = dataclasses.replace(SMALL, candidates=64, kmeans_iters=5)
+    sampler = GoalSampler(new_cvae(config=config), [scene])
+    history, index = sampler_histories(), torch.zeros(3, dtype=torch.int64)
+    k, sigma = 8, 40.0
+    goals = sampler.sample(history, index, k, torch.Generator().manual_seed(3), sigma)
+    assert goals.shape == (k, 3, 2)
+    assert torch.equal(
+        goals, sampler.sample(history, index, k, torch.Generator().manual_seed(3), sigma)
+    )
+    frames = heading_frames(history)
+    offsets = own_frame(history, frames, SMALL.length_scale_px)
+    patches = sampler.patches(index, history[:, -1], frames)
+    draws = sampler.model.sample(offsets, patches, 64, torch.Generator().manual_seed(3), sigma)
+    candidates = (history[:, -1] + torch.einsum("aij,kaj->kai", frames, draws) * 20.0).detach()
+    ok = torch.from_numpy(scene.is_walkable(candidates.numpy()))
+    assert (~ok).any() and (ok.sum(0) >= k).all()
+    for a in range(3):
+        points = candidates[ok[:, a], a]
+        want = naive_kmeans(points, k, 5)
+        torch.testing.assert_close(goals[:, a], want, atol=1e-4, rtol=0)
 
 
 def test_goal_sampler_rejects_bad_input() -> None:
@@ -401,7 +440,7 @@ def test_goal_sampler_is_rotation_equivariant() -> None:
     scene = make_scene(labels, "plain")
     turned = make_scene(np.rot90(labels), "turned")
     assert turned.height == w and turned.width == h
-    model = new_cvae(1)
+    model = new_cvae(1, dataclasses.replace(SMALL, candidates=0))
     history = torch.stack(
         [
             straight_history((20.25, 30.5), (2.5, 1.25)),
@@ -430,6 +469,16 @@ def test_goal_sampler_is_rotation_equivariant() -> None:
             transform(history), index, 10, torch.Generator().manual_seed(7), sigma
         )
         torch.testing.assert_close(turned_goals, transform(goals), atol=1e-3, rtol=0)
+    # Test-time sampling is equivariant too, up to rounding: a candidate within float error of
+    # a Voronoi boundary may join the other centre, which moves both by a fraction of a px.
+    ttst = new_cvae(1, dataclasses.replace(SMALL, candidates=64))
+    goals = GoalSampler(ttst, [scene]).sample(
+        history, index, 10, torch.Generator().manual_seed(7), 30.0
+    )
+    turned_goals = GoalSampler(ttst, [turned]).sample(
+        transform(history), index, 10, torch.Generator().manual_seed(7), 30.0
+    )
+    torch.testing.assert_close(turned_goals, transform(goals), atol=0.5, rtol=0)
     # The patches themselves are the same (sampled in the pedestrians' own frames).
     frames = heading_frames(history)
     plain_patches = TerrainPatches([scene], SMALL.cell_px, SMALL.patch_cells)

@@ -14,7 +14,6 @@ from nsp_env.goals.unet import (
     cell_offsets,
     distance_heatmaps,
     goal_target,
-    kmeans,
 )
 from nsp_env.scenes.scene import LabelSpec, Scene, Terrain
 
@@ -56,16 +55,6 @@ def test_heatmaps_follow_the_spec_formula() -> None:
     hm = distance_heatmaps(pos, offsets, SMALL.grid)
     d = offsets.norm(dim=-1)
     assert torch.allclose(hm.flatten(), 2 * d / d.max())
-
-
-def test_kmeans_finds_separated_clusters() -> None:
-    g = torch.Generator().manual_seed(0)
-    a = torch.randn(50, 2, generator=g) * 0.1
-    b = torch.randn(50, 2, generator=g) * 0.1 + torch.tensor([10.0, 0.0])
-    points = torch.cat([a[:1], b[:1], a[1:], b[1:]])[None]  # first two points seed both clusters
-    centres = kmeans(points, 2, 10)[0]
-    centres = centres[centres[:, 0].argsort()]
-    assert torch.allclose(centres, torch.tensor([[0.0, 0.0], [10.0, 0.0]]), atol=0.1)
 
 
 def test_unet_trains_and_samples_walkable_seeded_goals(tmp_path) -> None:

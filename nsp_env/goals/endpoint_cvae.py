@@ -10,7 +10,10 @@ own frame: the origin is its last observed position p_7 and lengths are divided 
 * decoder p_T - p_7 = MLP(c, z)
 * loss ||p_T_hat - p_T||^2 / (2 recon_sigma^2) + KL(q || N(0, I))
 * sampling: z ~ N(0, sample_sigma^2 I); ``sample_sigma`` is chosen on the validation split
-  (best-of-K goal error), the truncation trick of PECNet in its simplest form.
+  (best-of-K goal error), the truncation trick of PECNet in its simplest form. With
+  ``candidates`` > 0, that many goals are drawn and their walkable ones condensed by k-means
+  into the K kept (Y-net's test-time sampling, `nsp_env.goals.condense`); with 0, the first K
+  walkable of 2K draws are kept.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from nsp_env.goals.condense import condense_walkable
 from nsp_env.goals.frames import heading_frames, own_frame
 from nsp_env.goals.terrain_patches import PATCH_CHANNELS
 from nsp_env.goals.walkable import prefer_walkable
@@ -30,7 +34,7 @@ from nsp_env.models.dict_config import DictConfig
 
 FORMAT = "nsp-env/goal-sampler-endpoint-cvae"
 SCHEMA_VERSION = 1
-#: Candidates drawn per goal kept: the walkable ones among 2K draws are kept first.
+#: Without test-time sampling (``candidates`` 0): draws per goal kept, walkable ones first.
 CANDIDATE_FACTOR = 2
 
 
@@ -45,6 +49,8 @@ class EndpointCVAEConfig(DictConfig):
         hidden_dim, latent_dim: MLP width and size of z.
         recon_sigma_px: sigma of the Gaussian likelihood of p_T, px (weighs l_recon vs KL).
         sample_sigma: standard deviation of z at sampling time.
+        candidates, kmeans_iters: test-time sampling: goals drawn per pedestrian and Lloyd
+            iterations condensing them into the K kept (0 candidates: no condensing).
     """
 
     obs_len: int = 8
@@ -54,8 +60,10 @@ class EndpointCVAEConfig(DictConfig):
     patch_cells: int = 40
     hidden_dim: int = 256
     latent_dim: int = 16
-    recon_sigma_px: float = 2.0
+    recon_sigma_px: float = 10.0
     sample_sigma: float = 1.0
+    candidates: int = 300
+    kmeans_iters: int = 10
 
 
 def _mlp(*dims: int) -> nn.Sequential:
@@ -149,12 +157,19 @@ class EndpointCVAE(nn.Module):
         generator: torch.Generator | None = None,
         sigma: float | None = None,
     ) -> Tensor:
-        """``[k, A, 2]`` goals: 2k draws of z, the walkable ones kept first."""
+        """``[k, A, 2]`` goals: ``candidates`` draws condensed by k-means (walkable ones only),
+        or with 0 candidates the first k walkable of 2k draws."""
+        cfg = self.config
         frames, offsets, patches = self._inputs(context, history_px, scene_index)
-        draws = self.sample(offsets, patches, CANDIDATE_FACTOR * k, generator, sigma)
-        scaled = torch.einsum("aij,kaj->kai", frames, draws) * self.config.length_scale_px
-        goals = history_px[:, -1] + scaled
-        return prefer_walkable(goals, context.walkable(scene_index, goals), k)
+        n = max(cfg.candidates, k) if cfg.candidates else CANDIDATE_FACTOR * k
+        draws = self.sample(offsets, patches, n, generator, sigma)
+        goals = history_px[:, -1] + torch.einsum("aij,kaj->kai", frames, draws) * (
+            cfg.length_scale_px
+        )
+        walkable = context.walkable(scene_index, goals)
+        if cfg.candidates:
+            return condense_walkable(goals, walkable, k, cfg.kmeans_iters)
+        return prefer_walkable(goals, walkable, k)
 
 
 def save_endpoint_cvae(

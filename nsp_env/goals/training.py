@@ -50,11 +50,11 @@ VALIDATION_SEED = 1234
 class GoalTrainConfig:
     """Optimisation settings of the goal-sampler stage."""
 
-    epochs: int = 60
+    epochs: int = 100
     lr: float = 3e-4
     batch_size: int = 256
     seed: int = 0
-    max_minutes: float = 15.0
+    max_minutes: float = 20.0
 
 
 #: Training defaults per goal model: the U-Net costs ~100x the CVAE per pedestrian.

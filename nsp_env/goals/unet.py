@@ -24,6 +24,7 @@ import dataclasses
 import torch
 from torch import Tensor, nn
 
+from nsp_env.goals.condense import kmeans
 from nsp_env.goals.frames import heading_frames
 from nsp_env.goals.terrain_patches import PATCH_CHANNELS
 from nsp_env.models.dict_config import DictConfig
@@ -158,16 +159,3 @@ def goal_target(local_goal: Tensor, offsets: Tensor, sigma_px: float) -> Tensor:
     d2 = (offsets[None] - local_goal[:, None]).square().sum(-1)
     logits = -d2 / (2 * sigma_px**2)
     return torch.softmax(logits, -1)
-
-
-def kmeans(points: Tensor, k: int, iters: int) -> Tensor:
-    """``[A, k, 2]`` centres of batched Lloyd k-means on ``points`` ``[A, n, 2]`` (initialised
-    with the first k points; a cluster that empties keeps its centre)."""
-    centres = points[:, :k].clone()
-    for _ in range(iters):
-        assign = torch.cdist(points, centres).argmin(-1)  # [A, n]
-        one_hot = nn.functional.one_hot(assign, k).to(points.dtype)  # [A, n, k]
-        counts = one_hot.sum(1)  # [A, k]
-        sums = torch.einsum("ank,anj->akj", one_hot, points)
-        centres = torch.where(counts[..., None] > 0, sums / counts.clamp_min(1)[..., None], centres)
-    return centres
