@@ -600,11 +600,10 @@ def _sampled_goals(args: argparse.Namespace, batch, prefix: str, sampler_name: s
     """20 goals per pedestrian from a goal sampler, and a note comparing their best-of-20 goal
     error with the Y-net goals' (when the windows carry them)."""
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
-    from nsp_env.goals.training import K_GOALS, scenes_of
+    from nsp_env.goals.training import K_GOALS, protocol_goals, scenes_of
 
     sampler = GoalSampler.from_checkpoint(sampler_name, scenes_of(batch, prefix, args.data))
-    generator = torch.Generator().manual_seed(args.seed)
-    goals = sampler.sample(batch.positions[:, :8], batch.scene_index, K_GOALS, generator)
+    goals = protocol_goals(sampler, batch, args.seed)
     error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
     note = f"Goal sampler {sampler_name}: best-of-{K_GOALS} goal error {error:.2f} px"
     if prefix == "eth_ucy":

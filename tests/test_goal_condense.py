@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from nsp_env.goals.condense import condense_walkable, kmeans
+from nsp_env.goals.condense import condense_walkable, kmeans, snap_to_walkable
 
 
 def test_kmeans_finds_separated_clusters() -> None:
@@ -56,3 +56,14 @@ def test_condensed_goals_cover_a_distribution_better_than_draws() -> None:
         return float((goals - truth).norm(dim=-1).amin(0).mean())
 
     assert best_of_k(condensed) < 0.85 * best_of_k(draws[:k])
+
+
+def test_snap_moves_only_goals_off_the_walkable_cells() -> None:
+    goals = torch.tensor([[[0.0, 0.0], [5.0, 5.0]], [[9.0, 0.0], [6.0, 5.0]]])  # [k 2, A 2]
+    goal_walkable = torch.tensor([[True, False], [False, False]])
+    candidates = torch.tensor([[[1.0, 0.0], [0.0, 0.0]], [[8.0, 0.0], [7.0, 7.0]]])  # [C 2, A 2]
+    walkable = torch.tensor([[True, False], [False, False]])  # pedestrian 1: none walkable
+    snapped = snap_to_walkable(goals, goal_walkable, candidates, walkable)
+    # (9, 0) goes to the nearest *walkable* candidate (1, 0), not to the closer (8, 0).
+    want = torch.tensor([[[0.0, 0.0], [5.0, 5.0]], [[1.0, 0.0], [6.0, 5.0]]])
+    torch.testing.assert_close(snapped, want)

@@ -17,8 +17,8 @@ from safetensors.torch import load_file, save_file
 import nsp_env.goals.training as goal_training
 from nsp_env.datasets.windows import WindowBatch
 from nsp_env.goals.checkpoint import SCHEMA_VERSION
+from nsp_env.goals.condense import CANDIDATE_FACTOR
 from nsp_env.goals.endpoint_cvae import (
-    CANDIDATE_FACTOR,
     FORMAT,
     EndpointCVAE,
     EndpointCVAEConfig,
@@ -349,14 +349,15 @@ def naive_kmeans(points: torch.Tensor, k: int, iters: int) -> torch.Tensor:
 
 
 def test_goal_sampler_shape_seeding_and_walkability() -> None:
-    """Without test-time sampling (0 candidates): the first K walkable of 2K draws."""
+    """Independent draws (no condensing): the first K walkable of 2K draws."""
     scene = striped_scene()
-    sampler = GoalSampler(new_cvae(config=dataclasses.replace(SMALL, candidates=0)), [scene])
+    sampler = GoalSampler(new_cvae(), [scene])
     history, index = sampler_histories(), torch.zeros(3, dtype=torch.int64)
     k, sigma = 8, 40.0  # a wide z, so that the untrained decoder spreads over several stripes
 
     def sample(seed: int) -> torch.Tensor:
-        return sampler.sample(history, index, k, torch.Generator().manual_seed(seed), sigma)
+        generator = torch.Generator().manual_seed(seed)
+        return sampler.sample(history, index, k, generator, sigma, condense=False)
 
     goals = sample(3)
     assert goals.shape == (k, 3, 2) and goals.dtype == torch.float32
@@ -380,7 +381,8 @@ def test_goal_sampler_shape_seeding_and_walkability() -> None:
 
 def test_goal_sampler_condenses_walkable_candidates() -> None:
     """With test-time sampling: the K goals are the k-means centres of the walkable ones among
-    ``candidates`` draws (the same pipeline and seed), seeded, and spread over the draws."""
+    ``candidates`` draws (the same pipeline and seed), each on a wall moved to the nearest
+    walkable draw, and seeded."""
     scene = striped_scene()
     config = dataclasses.replace(SMALL, candidates=64, kmeans_iters=5)
     sampler = GoalSampler(new_cvae(config=config), [scene])
@@ -398,10 +400,32 @@ def test_goal_sampler_condenses_walkable_candidates() -> None:
     candidates = (history[:, -1] + torch.einsum("aij,kaj->kai", frames, draws) * 20.0).detach()
     ok = torch.from_numpy(scene.is_walkable(candidates.numpy()))
     assert (~ok).any() and (ok.sum(0) >= k).all()
+    assert scene.is_walkable(goals.numpy()).all()
+    moved = 0
     for a in range(3):
         points = candidates[ok[:, a], a]
         want = naive_kmeans(points, k, 5)
+        # A centre on a wall stripe goes to the nearest walkable candidate.
+        off = ~torch.from_numpy(scene.is_walkable(want.numpy()))
+        nearest = torch.cdist(want, points).argmin(-1)
+        want[off] = points[nearest[off]]
+        moved += int(off.sum())
         torch.testing.assert_close(goals[:, a], want, atol=1e-4, rtol=0)
+    assert moved > 0  # the stripes put some centres on walls
+    # The best-of-K protocol's way: every candidate condensed, goals wherever they fall; and
+    # k independent draws are the first k draws.
+    free = sampler.sample(
+        history, index, k, torch.Generator().manual_seed(3), sigma, walkable_only=False
+    )
+    for a in range(3):
+        torch.testing.assert_close(
+            free[:, a], naive_kmeans(candidates[:, a], k, 5), atol=1e-4, rtol=0
+        )
+    assert not scene.is_walkable(free.numpy()).all()
+    plain = sampler.sample(
+        history, index, k, torch.Generator().manual_seed(3), sigma, False, condense=False
+    )
+    torch.testing.assert_close(plain, candidates[:k], atol=1e-5, rtol=0)
 
 
 def test_goal_sampler_rejects_bad_input() -> None:
@@ -440,7 +464,7 @@ def test_goal_sampler_is_rotation_equivariant() -> None:
     scene = make_scene(labels, "plain")
     turned = make_scene(np.rot90(labels), "turned")
     assert turned.height == w and turned.width == h
-    model = new_cvae(1, dataclasses.replace(SMALL, candidates=0))
+    model = new_cvae(1)
     history = torch.stack(
         [
             straight_history((20.25, 30.5), (2.5, 1.25)),
@@ -463,10 +487,10 @@ def test_goal_sampler_is_rotation_equivariant() -> None:
     index = torch.zeros(3, dtype=torch.int64)
     for sigma in (1.0, 30.0):
         goals = GoalSampler(model, [scene]).sample(
-            history, index, 10, torch.Generator().manual_seed(7), sigma
+            history, index, 10, torch.Generator().manual_seed(7), sigma, condense=False
         )
         turned_goals = GoalSampler(model, [turned]).sample(
-            transform(history), index, 10, torch.Generator().manual_seed(7), sigma
+            transform(history), index, 10, torch.Generator().manual_seed(7), sigma, condense=False
         )
         torch.testing.assert_close(turned_goals, transform(goals), atol=1e-3, rtol=0)
     # Test-time sampling is equivariant too, up to rounding: a candidate within float error of
@@ -713,3 +737,23 @@ def test_fresh_run_ignores_the_old_folder(tmp_path, goal_data, unbroken) -> None
     run_training(out, goal_data, resume=False)
     assert [int(r["epoch"]) for r in read_log(out / "log.csv")] == list(range(EPOCHS))
     assert_same_best(unbroken[0], out)
+
+
+def test_sampling_in_blocks_changes_no_goal(monkeypatch) -> None:
+    """The decoder and k-means run a block of pedestrians at a time (bounded memory on the
+    large univ test set); tiny blocks give the goals of one block, to float rounding."""
+    import nsp_env.goals.condense as condense
+    import nsp_env.goals.endpoint_cvae as endpoint_cvae
+
+    scene = striped_scene()
+    config = dataclasses.replace(SMALL, candidates=64, kmeans_iters=5)
+    sampler = GoalSampler(new_cvae(config=config), [scene])
+    history, index = sampler_histories(), torch.zeros(3, dtype=torch.int64)
+
+    def sample() -> torch.Tensor:
+        return sampler.sample(history, index, 8, torch.Generator().manual_seed(3), 40.0)
+
+    whole = sample()
+    monkeypatch.setattr(endpoint_cvae, "DECODE_ROWS", 64)  # one pedestrian per block
+    monkeypatch.setattr(condense, "KMEANS_ENTRIES", 2 * 64 * 8)  # two per block
+    torch.testing.assert_close(sample(), whole, atol=1e-4, rtol=0)

@@ -10,10 +10,9 @@ own frame: the origin is its last observed position p_7 and lengths are divided 
 * decoder p_T - p_7 = MLP(c, z)
 * loss ||p_T_hat - p_T||^2 / (2 recon_sigma^2) + KL(q || N(0, I))
 * sampling: z ~ N(0, sample_sigma^2 I); ``sample_sigma`` is chosen on the validation split
-  (best-of-K goal error), the truncation trick of PECNet in its simplest form. With
-  ``candidates`` > 0, that many goals are drawn and their walkable ones condensed by k-means
-  into the K kept (Y-net's test-time sampling, `nsp_env.goals.condense`); with 0, the first K
-  walkable of 2K draws are kept.
+  (best-of-K goal error), the truncation trick of PECNet in its simplest form. For a
+  best-of-K protocol ``candidates`` goals are drawn and condensed by k-means into the K kept
+  (Y-net's test-time sampling, `nsp_env.goals.condense`); otherwise K independent draws.
 """
 
 from __future__ import annotations
@@ -26,16 +25,15 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from nsp_env.goals.condense import condense_walkable
+from nsp_env.goals.condense import candidates_needed, pick_goals
 from nsp_env.goals.frames import heading_frames, own_frame
 from nsp_env.goals.terrain_patches import PATCH_CHANNELS
-from nsp_env.goals.walkable import prefer_walkable
 from nsp_env.models.dict_config import DictConfig
 
 FORMAT = "nsp-env/goal-sampler-endpoint-cvae"
 SCHEMA_VERSION = 1
-#: Without test-time sampling (``candidates`` 0): draws per goal kept, walkable ones first.
-CANDIDATE_FACTOR = 2
+#: Rows (draws x pedestrians) the decoder takes at once when sampling: about 1 GB of activations.
+DECODE_ROWS = 1 << 19
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +48,7 @@ class EndpointCVAEConfig(DictConfig):
         recon_sigma_px: sigma of the Gaussian likelihood of p_T, px (weighs l_recon vs KL).
         sample_sigma: standard deviation of z at sampling time.
         candidates, kmeans_iters: test-time sampling: goals drawn per pedestrian and Lloyd
-            iterations condensing them into the K kept (0 candidates: no condensing).
+            iterations condensing them into the K kept.
     """
 
     obs_len: int = 8
@@ -130,7 +128,18 @@ class EndpointCVAE(nn.Module):
         c = self.condition(offsets, patches)
         a = c.shape[0]
         z = torch.randn(k, a, self.config.latent_dim, generator=generator, dtype=c.dtype) * sigma
-        return self.decoder(torch.cat([c.expand(k, -1, -1), z], -1))
+        # Decoded a block of pedestrians at a time: k x A rows of [c, z] would take 300 x 24k x
+        # 528 floats (15 GB) on the univ test windows. Blocks change no number.
+        block = max(1, DECODE_ROWS // k)
+        return torch.cat(
+            [
+                self.decoder(
+                    torch.cat([c[i : i + block].expand(k, -1, -1), z[:, i : i + block]], -1)
+                )
+                for i in range(0, a, block)
+            ],
+            1,
+        )
 
     # -- the goal-sampler interface (`GoalSampler`, the training loop): absolute pixels --------
     def _inputs(self, context, history_px: Tensor, scene_index: Tensor, mirror=None):
@@ -156,20 +165,26 @@ class EndpointCVAE(nn.Module):
         k: int,
         generator: torch.Generator | None = None,
         sigma: float | None = None,
+        walkable_only: bool = True,
+        condense: bool = True,
     ) -> Tensor:
-        """``[k, A, 2]`` goals: ``candidates`` draws condensed by k-means (walkable ones only),
-        or with 0 candidates the first k walkable of 2k draws."""
+        """``[k, A, 2]`` goals from draws of z (`nsp_env.goals.condense.pick_goals`):
+        ``candidates`` draws condensed by k-means, or k independent draws."""
         cfg = self.config
         frames, offsets, patches = self._inputs(context, history_px, scene_index)
-        n = max(cfg.candidates, k) if cfg.candidates else CANDIDATE_FACTOR * k
+        n = candidates_needed(k, condense, walkable_only, cfg.candidates)
         draws = self.sample(offsets, patches, n, generator, sigma)
         goals = history_px[:, -1] + torch.einsum("aij,kaj->kai", frames, draws) * (
             cfg.length_scale_px
         )
-        walkable = context.walkable(scene_index, goals)
-        if cfg.candidates:
-            return condense_walkable(goals, walkable, k, cfg.kmeans_iters)
-        return prefer_walkable(goals, walkable, k)
+        return pick_goals(
+            goals,
+            k,
+            lambda xy: context.walkable(scene_index, xy),
+            condense,
+            walkable_only,
+            cfg.kmeans_iters,
+        )
 
 
 def save_endpoint_cvae(

@@ -58,8 +58,22 @@ class GoalSampler:
         k: int = 20,
         generator: torch.Generator | None = None,
         sigma: float | None = None,
+        walkable_only: bool = True,
+        condense: bool = True,
     ) -> Tensor:
-        """``[k, A, 2]`` absolute goals, px, for histories ``[A, obs_len, 2]`` (px)."""
+        """``[k, A, 2]`` absolute goals, px, for histories ``[A, obs_len, 2]`` (px).
+
+        Args:
+            k: goals per pedestrian.
+            generator: the source of every random draw (seeded: the same goals).
+            sigma: the CVAE's z standard deviation (default: the one chosen on validation).
+            walkable_only: keep the goals on walkable cells (for simulation: a goal inside a
+                building pins an agent to its wall). The best-of-K protocol samples without:
+                about 14 % of the true SDD endpoints lie on cells the masks call trees or
+                structure (see docs/goals.md).
+            condense: Y-net's test-time sampling, many draws condensed by k-means into k goals
+                that cover the distribution (for best-of-K); else k independent draws.
+        """
         cfg = self.model.config
         if history_px.ndim != 3 or history_px.shape[1:] != (cfg.obs_len, 2):
             raise ValueError(
@@ -71,7 +85,9 @@ class GoalSampler:
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         history_px = history_px.to(torch.float32)
-        return self.model.draw(self, history_px, scene_index, k, generator, sigma)
+        return self.model.draw(
+            self, history_px, scene_index, k, generator, sigma, walkable_only, condense
+        )
 
 
 def best_of_k_goal_error(goals: Tensor, truth: Tensor) -> Tensor:
@@ -86,10 +102,11 @@ def start_from_windows(
     generator: torch.Generator | None = None,
 ) -> dict[str, Tensor]:
     """Reset options that start a crowd from dataset windows: each pedestrian at its last
-    observed position, heading to one goal drawn by ``sampler`` (walkable where possible).
+    observed position, heading to one goal drawn by ``sampler`` (an independent draw, walkable
+    where possible).
 
     Use as ``env.reset(seed=s, options=start_from_windows(sampler, history, scene_index, g))``
     with ``env``'s scene the windows' scene and ``n_agents`` = A.
     """
-    goals = sampler.sample(history_px, scene_index, 1, generator)[0]
+    goals = sampler.sample(history_px, scene_index, 1, generator, condense=False)[0]
     return {"positions_px": history_px[:, -1].clone(), "goals_px": goals}

@@ -78,13 +78,24 @@ def scenes_of(batch: WindowBatch, prefix: str, root: str | os.PathLike | None) -
     return [load_scene(f"{prefix}/{name}", root=root) for name in batch.scene_names]
 
 
+def protocol_goals(
+    sampler: GoalSampler, batch: WindowBatch, seed: int = VALIDATION_SEED, sigma=None
+) -> torch.Tensor:
+    """``[20, A, 2]`` the best-of-20 protocol's goals for ``batch``: condensed (test-time
+    sampling) and not kept to walkable cells, which measured better on the SDD validation
+    videos (10.66 against 12.14 px, docs/goals.md)."""
+    generator = torch.Generator().manual_seed(seed)
+    history = batch.positions[:, : sampler.model.config.obs_len]
+    return sampler.sample(
+        history, batch.scene_index, K_GOALS, generator, sigma, walkable_only=False, condense=True
+    )
+
+
 def goal_error(
     sampler: GoalSampler, batch: WindowBatch, seed: int = VALIDATION_SEED, sigma=None
 ) -> float:
-    """Mean best-of-20 goal error of ``sampler`` on ``batch``, px."""
-    generator = torch.Generator().manual_seed(seed)
-    obs = sampler.model.config.obs_len
-    goals = sampler.sample(batch.positions[:, :obs], batch.scene_index, K_GOALS, generator, sigma)
+    """Mean best-of-20 goal error of ``sampler`` on ``batch`` (`protocol_goals`), px."""
+    goals = protocol_goals(sampler, batch, seed, sigma)
     return float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
 
 

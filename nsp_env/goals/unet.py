@@ -24,7 +24,7 @@ import dataclasses
 import torch
 from torch import Tensor, nn
 
-from nsp_env.goals.condense import kmeans
+from nsp_env.goals.condense import candidates_needed, pick_goals
 from nsp_env.goals.frames import heading_frames
 from nsp_env.goals.terrain_patches import PATCH_CHANNELS
 from nsp_env.models.dict_config import DictConfig
@@ -120,23 +120,35 @@ class GoalUNet(nn.Module):
         k: int,
         generator: torch.Generator | None = None,
         sigma: float | None = None,
+        walkable_only: bool = True,
+        condense: bool = True,
     ) -> Tensor:
-        """``[k, A, 2]`` goals: test-time sampling (draws from the walkable part of the goal
-        map, condensed by k-means). ``sigma`` is unused (a CVAE setting)."""
+        """``[k, A, 2]`` goals drawn from the goal map (a uniform position inside each drawn
+        cell; obstacle cells masked out if ``walkable_only``), condensed by k-means or not
+        (`nsp_env.goals.condense.pick_goals`). ``sigma`` is unused (a CVAE setting)."""
         cfg = self.config
         inputs, frames, centre, offsets = self._inputs(context, history_px, scene_index)
         logits = self(inputs)
-        cells_px = centre[:, None] + torch.einsum("aij,pj->api", frames, offsets)
-        walkable = context.walkable(scene_index, cells_px.transpose(0, 1)).T  # [A, G*G]
-        walkable |= ~walkable.any(-1, keepdim=True)  # nowhere walkable: keep the whole map
-        probs = torch.softmax(logits.masked_fill(~walkable, float("-inf")), -1)
-        n = max(cfg.candidates, k)
-        cell = torch.multinomial(probs, n, replacement=True, generator=generator)  # [A, n]
+        if walkable_only:
+            cells_px = centre[:, None] + torch.einsum("aij,pj->api", frames, offsets)
+            walkable = context.walkable(scene_index, cells_px.transpose(0, 1)).T  # [A, G*G]
+            walkable |= ~walkable.any(-1, keepdim=True)  # nowhere walkable: keep the whole map
+            logits = logits.masked_fill(~walkable, float("-inf"))
+        n = candidates_needed(k, condense, walkable_only, cfg.candidates)
+        cell = torch.multinomial(
+            torch.softmax(logits, -1), n, replacement=True, generator=generator
+        )
         jitter = torch.rand(*cell.shape, 2, generator=generator) - 0.5
-        points = offsets[cell] + jitter * cfg.cell_px
-        local = kmeans(points, k, cfg.kmeans_iters)  # [A, k, 2]
-        goals = centre[:, None] + torch.einsum("aij,akj->aki", frames, local)
-        return goals.transpose(0, 1)
+        points = offsets[cell] + jitter * cfg.cell_px  # [A, n, 2]
+        candidates = centre + torch.einsum("aij,akj->kai", frames, points)  # [n, A, 2]
+        return pick_goals(
+            candidates,
+            k,
+            lambda xy: context.walkable(scene_index, xy),
+            condense,
+            walkable_only,
+            cfg.kmeans_iters,
+        )
 
 
 def cell_offsets(config: GoalUNetConfig) -> Tensor:

@@ -194,7 +194,13 @@ def export_goal_sampler(
     from nsp_env.evaluation.eth_ucy import pixels_to_metres
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
     from nsp_env.goals.checkpoint import load_goal_sampler, save_goal_sampler
-    from nsp_env.goals.training import K_GOALS, VALIDATION_SEED, goal_error, scenes_of
+    from nsp_env.goals.training import (
+        K_GOALS,
+        VALIDATION_SEED,
+        goal_error,
+        protocol_goals,
+        scenes_of,
+    )
     from nsp_env.goals.unet import GoalUNet
 
     info_path = run / stage / "run.json"
@@ -207,8 +213,7 @@ def export_goal_sampler(
     (val, _), (test, test_fields) = data["val"], data["test"]
     val_error = goal_error(GoalSampler(model, scenes_of(val, prefix, root)), val)
     sampler = GoalSampler(model, scenes_of(test, prefix, root))
-    generator = torch.Generator().manual_seed(VALIDATION_SEED)
-    goals = sampler.sample(test.positions[:, :8], test.scene_index, K_GOALS, generator)
+    goals = protocol_goals(sampler, test, VALIDATION_SEED)
     errors = {"test_best_of_20_goal_error_px": best_of_k_goal_error(goals, test.goals_oracle)}
     lines = [
         f"| validation (selection) | {val_error:.2f} px |",
@@ -257,8 +262,15 @@ def export_goal_sampler(
         "parameters": sum(p.numel() for p in model.parameters()),
         "data": describe_data(dataset, fold),
         "split": split,
-        "command": f"nsp-env train --stage goals --goal-model {goal_model}{where} --out {run} "
-        f"&& nsp-env export --run {run} --stage {stage} --name {name}",
+        "command": " && ".join(
+            [
+                *info.get(
+                    "commands",
+                    [f"nsp-env train --stage goals --goal-model {goal_model}{where} --out {run}"],
+                ),
+                f"nsp-env export --run {run} --stage {stage} --name {name}",
+            ]
+        ),
         "training": _stage_log(run, stage),
         "validation_best_of_20_goal_error_px": val_error,
         **{k: float(v.mean()) for k, v in errors.items()},

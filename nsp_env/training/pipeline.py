@@ -238,9 +238,14 @@ def _train_goal_sampler(
     )
     stage_dir = out / ("goals" if goal_model == "cvae" else "goals_unet")
     stage_dir.mkdir(parents=True, exist_ok=True)
-    command = f"nsp-env train --stage goals --goal-model {goal_model}"
-    info = {**run_info, "command": command, "config": vars(config)}
-    atomic_write_text(stage_dir / "run.json", json.dumps(info, indent=2, default=str))
+    # Every command that trained this folder (a resume may extend --epochs), for the card.
+    info_path = stage_dir / "run.json"
+    earlier = json.loads(info_path.read_text()) if resume and info_path.exists() else {}
+    commands = earlier.get("commands", [])
+    if run_info["command"] not in commands:
+        commands.append(run_info["command"])
+    info = {**run_info, "commands": commands, "config": vars(config)}
+    atomic_write_text(info_path, json.dumps(info, indent=2, default=str))
     prefix = "sdd" if dataset == "sdd" else "eth_ucy"
     started = time.perf_counter()
     summary = train_goal_sampler(
