@@ -271,7 +271,8 @@ def export_goal_sampler(
                 f"nsp-env export --run {run} --stage {stage} --name {name}",
             ]
         ),
-        "training": _stage_log(run, stage),
+        # A re-export of a run whose log is gone keeps the training record of its card.
+        "training": _stage_log(run, stage) or card.get("training", {}),
         "validation_best_of_20_goal_error_px": val_error,
         **{k: float(v.mean()) for k, v in errors.items()},
         "test_nsp_with_these_goals": [dataclasses.asdict(r) for r in rows],
