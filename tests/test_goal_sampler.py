@@ -666,6 +666,11 @@ def test_training_writes_files_and_tunes_sigma(unbroken, goal_data) -> None:
     assert set(by_sigma) == set(SIGMA_GRID)
     assert card["sample_sigma"] == min(by_sigma, key=by_sigma.get)
     assert card["val_goal_error_px"] == by_sigma[card["sample_sigma"]]
+    # ... and the walkability of best-of-K goals, against both settings.
+    assert model.config.best_of_k_walkable == card["best_of_k_walkable"]
+    other = card["val_goal_error_by_sigma_other_walkability"]
+    assert set(map(float, other)) == set(SIGMA_GRID)
+    assert card["val_goal_error_px"] <= min(other.values())
     assert summary == card
     # The stored sigma is the one used: the selected validation error is reproduced.
     _, val, scenes = goal_data

@@ -49,6 +49,9 @@ class EndpointCVAEConfig(DictConfig):
         sample_sigma: standard deviation of z at sampling time.
         candidates, kmeans_iters: test-time sampling: goals drawn per pedestrian and Lloyd
             iterations condensing them into the K kept.
+        best_of_k_walkable: whether the best-of-K protocol keeps goals on walkable cells;
+            chosen on validation with ``sample_sigma`` (it depends on how well the dataset's
+            maps fit where people walk).
     """
 
     obs_len: int = 8
@@ -62,6 +65,7 @@ class EndpointCVAEConfig(DictConfig):
     sample_sigma: float = 1.0
     candidates: int = 300
     kmeans_iters: int = 10
+    best_of_k_walkable: bool = False
 
 
 def _mlp(*dims: int) -> nn.Sequential:

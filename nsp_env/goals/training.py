@@ -6,7 +6,8 @@ every training pedestrian once, mirrored at random (trajectory and terrain patch
 writes ``last.pt`` (weights, optimiser,
 epoch, best score, torch's RNG state) and a CSV row, and keeps the epoch with the lowest
 validation best-of-20 goal error as ``best.safetensors``. After the last epoch the sampling
-sigma of z is chosen on validation (`SIGMA_GRID`) and stored in the checkpoint's config.
+sigma of z and the walkability of best-of-K goals are chosen on validation (`SIGMA_GRID`,
+`choose_sampling`) and stored in the checkpoint's config.
 """
 
 from __future__ import annotations
@@ -79,23 +80,33 @@ def scenes_of(batch: WindowBatch, prefix: str, root: str | os.PathLike | None) -
 
 
 def protocol_goals(
-    sampler: GoalSampler, batch: WindowBatch, seed: int = VALIDATION_SEED, sigma=None
+    sampler: GoalSampler,
+    batch: WindowBatch,
+    seed: int = VALIDATION_SEED,
+    sigma: float | None = None,
+    walkable: bool | None = None,
 ) -> torch.Tensor:
     """``[20, A, 2]`` the best-of-20 protocol's goals for ``batch``: condensed (test-time
-    sampling) and not kept to walkable cells, which measured better on the SDD validation
-    videos (10.66 against 12.14 px, docs/goals.md)."""
+    sampling), kept to walkable cells or not as the sampler's config says (``walkable``
+    overrides it; `choose_sampling` picks it on validation)."""
     generator = torch.Generator().manual_seed(seed)
-    history = batch.positions[:, : sampler.model.config.obs_len]
+    config = sampler.model.config
+    walkable = config.best_of_k_walkable if walkable is None else walkable
+    history = batch.positions[:, : config.obs_len]
     return sampler.sample(
-        history, batch.scene_index, K_GOALS, generator, sigma, walkable_only=False, condense=True
+        history, batch.scene_index, K_GOALS, generator, sigma, walkable_only=walkable
     )
 
 
 def goal_error(
-    sampler: GoalSampler, batch: WindowBatch, seed: int = VALIDATION_SEED, sigma=None
+    sampler: GoalSampler,
+    batch: WindowBatch,
+    seed: int = VALIDATION_SEED,
+    sigma: float | None = None,
+    walkable: bool | None = None,
 ) -> float:
     """Mean best-of-20 goal error of ``sampler`` on ``batch`` (`protocol_goals`), px."""
-    goals = protocol_goals(sampler, batch, seed, sigma)
+    goals = protocol_goals(sampler, batch, seed, sigma, walkable)
     return float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
 
 
@@ -172,24 +183,43 @@ def train_goal_sampler(
         if budget_spent(started, config.max_minutes, epoch):
             break
     if isinstance(model, EndpointCVAE):
-        return choose_sigma(best_path, val, val_scenes)
+        return choose_sampling(best_path, val, val_scenes)
     return load_goal_sampler(best_path)[1]
 
 
-def choose_sigma(best_path: Path, val: WindowBatch, val_scenes: list[Scene]) -> dict:
-    """Pick the z sigma with the lowest validation goal error and store it in the checkpoint."""
+def choose_sampling(best_path: Path, val: WindowBatch, val_scenes: list[Scene]) -> dict:
+    """Pick the z sigma (`SIGMA_GRID`) and whether best-of-K goals stay on walkable cells, by
+    the validation goal error, and store both in the checkpoint's config.
+
+    Walkability is a choice because the maps fit the data unevenly: 14 % of the SDD validation
+    endpoints lie on cells its masks call trees or structure, while the ETH/UCY maps mark
+    97-99.9 % of all trajectory points walkable."""
     model, card = load_goal_sampler(best_path)
     sampler = GoalSampler(model, val_scenes)
-    errors = {s: goal_error(sampler, val, sigma=s) for s in SIGMA_GRID}
-    sigma = min(errors, key=errors.get)
-    tuned = EndpointCVAE(dataclasses.replace(model.config, sample_sigma=sigma))
+    errors = {
+        (s, w): goal_error(sampler, val, sigma=s, walkable=w)
+        for w in (False, True)
+        for s in SIGMA_GRID
+    }
+    sigma, walkable = min(errors, key=errors.get)
+    tuned = EndpointCVAE(
+        dataclasses.replace(model.config, sample_sigma=sigma, best_of_k_walkable=walkable)
+    )
     tuned.load_state_dict(model.state_dict())
     summary = {
         **card,
         "sample_sigma": sigma,
-        "val_goal_error_px": errors[sigma],
-        "val_goal_error_by_sigma": {str(s): e for s, e in errors.items()},
+        "best_of_k_walkable": walkable,
+        "val_goal_error_px": errors[sigma, walkable],
+        "val_goal_error_by_sigma": {str(s): errors[s, walkable] for s in SIGMA_GRID},
+        "val_goal_error_by_sigma_other_walkability": {
+            str(s): errors[s, not walkable] for s in SIGMA_GRID
+        },
     }
     save_goal_sampler(best_path, tuned, card=summary)
-    print(f"sampling sigma {sigma}: validation best-of-{K_GOALS} goal error {errors[sigma]:.2f} px")
+    where = "kept on walkable cells" if walkable else "anywhere on the map"
+    print(
+        f"sampling sigma {sigma}, best-of-{K_GOALS} goals {where}: validation goal error "
+        f"{errors[sigma, walkable]:.2f} px"
+    )
     return summary
