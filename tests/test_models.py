@@ -235,16 +235,42 @@ def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root,
     """The card's test best-of-20 goal error, recomputed from the shipped file with the card's
     seed, on all NSP SDD test windows (either sampler takes seconds)."""
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
-    from nsp_env.goals.training import K_GOALS, SIGMA_GRID, VALIDATION_SEED, scenes_of
+    from nsp_env.goals.training import SIGMA_GRID, VALIDATION_SEED, protocol_goals, scenes_of
 
     batch, _ = sdd_test
     sampler = GoalSampler.from_checkpoint(name, scenes_of(batch, "sdd", data_root))
     if name == "goals_sdd":  # the CVAE's z sigma is chosen on validation
         assert sampler.model.config.sample_sigma in SIGMA_GRID
-    generator = torch.Generator().manual_seed(VALIDATION_SEED)
-    goals = sampler.sample(batch.positions[:, :8], batch.scene_index, K_GOALS, generator)
+    # Both sample anywhere on the map for best-of-20 (chosen on validation, docs/goals.md).
+    assert not sampler.model.config.best_of_k_walkable
+    goals = protocol_goals(sampler, batch, VALIDATION_SEED)
     error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
     assert error == pytest.approx(sampler.card["test_best_of_20_goal_error_px"], abs=1e-3)
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("fold", ["eth", "hotel", "zara1", "zara2"])
+def test_shipped_eth_ucy_goal_sampler_reproduces_its_model_card(data_root, fold) -> None:
+    """A fold sampler's card: its test best-of-20 goal error in px and in metres, recomputed
+    with walkable goals (every fold chose them on validation). univ is left out: 24,000 test
+    windows take half a minute."""
+    from nsp_env.evaluation.eth_ucy import load_eth_ucy_test, pixels_to_metres
+    from nsp_env.goals import GoalSampler, best_of_k_goal_error
+    from nsp_env.goals.training import VALIDATION_SEED, protocol_goals, scenes_of
+
+    batch, _ = load_eth_ucy_test(fold)
+    sampler = GoalSampler.from_checkpoint(
+        f"goals_eth_ucy_{fold}", scenes_of(batch, "eth_ucy", data_root)
+    )
+    assert sampler.model.config.best_of_k_walkable
+    goals = protocol_goals(sampler, batch, VALIDATION_SEED)
+    card = sampler.card
+    error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
+    assert error == pytest.approx(card["test_best_of_20_goal_error_px"], abs=1e-3)
+    goals_m = pixels_to_metres(goals[:, :, None], batch, data_root)[:, :, 0]
+    truth_m = pixels_to_metres(batch.goals_oracle[:, None], batch, data_root)[:, 0]
+    metres = float(best_of_k_goal_error(goals_m, truth_m).mean())
+    assert metres == pytest.approx(card["test_best_of_20_goal_error_m"], abs=1e-4)
 
 
 def test_nsp_on_an_eth_ucy_map_is_the_fold_that_held_it_out() -> None:
