@@ -68,9 +68,10 @@ class GoalSampler:
             generator: the source of every random draw (seeded: the same goals).
             sigma: the CVAE's z standard deviation (default: the one chosen on validation).
             walkable_only: keep the goals on walkable cells (for simulation: a goal inside a
-                building pins an agent to its wall). The best-of-K protocol samples without:
-                about 14 % of the true SDD endpoints lie on cells the masks call trees or
-                structure (see docs/goals.md).
+                building pins an agent to its wall). The best-of-K protocol
+                (`nsp_env.goals.training.protocol_goals`) follows the choice made on
+                validation instead: 14 % of the true SDD endpoints lie on cells the masks call
+                trees or structure, so SDD samples anywhere (docs/goals.md).
             condense: Y-net's test-time sampling, many draws condensed by k-means into k goals
                 that cover the distribution (for best-of-K); else k independent draws.
         """
