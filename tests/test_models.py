@@ -252,8 +252,8 @@ def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root,
 @pytest.mark.parametrize("fold", ["eth", "hotel", "zara1", "zara2"])
 def test_shipped_eth_ucy_goal_sampler_reproduces_its_model_card(data_root, fold) -> None:
     """A fold sampler's card: its test best-of-20 goal error in px and in metres, recomputed
-    with walkable goals (every fold chose them on validation). univ is left out: 24,000 test
-    windows take half a minute."""
+    with walkable goals (every fold chose them on validation). univ is left out: its 24,334 test
+    windows take about 50 s to sample (measured, 2 threads)."""
     from nsp_env.evaluation.eth_ucy import load_eth_ucy_test, pixels_to_metres
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
     from nsp_env.goals.training import VALIDATION_SEED, protocol_goals, scenes_of
