@@ -512,6 +512,43 @@ def test_goal_sampler_is_rotation_equivariant() -> None:
     assert torch.equal(p, q) and (p[:, 0] > 0).any() and (p[:, 2] > 0).any()
 
 
+def test_metric_frame_sampler_is_scale_equivariant() -> None:
+    """With ``frame_m_per_px`` the CVAE sees pedestrians and terrain at one metric resolution:
+    the same scene drawn at twice the resolution (each pixel a 2 x 2 block, half the metres per
+    pixel), with the histories doubled, gives the doubled goals for the same seed (the patches'
+    cells cover the same metres, the own-frame offsets are equal). In scene pixels (the
+    default) the model sees a different pedestrian and gives different goals."""
+    h, w = 48, 64
+    g = np.random.default_rng(3)
+    labels = g.choice([FREE, WALL, LAWN], size=(h, w), p=[0.7, 0.15, 0.15]).astype(np.uint8)
+    coarse = make_scene(labels, "coarse")
+    fine = dataclasses.replace(
+        make_scene(np.kron(labels, np.ones((2, 2), np.uint8)), "fine"),
+        metres_per_pixel=coarse.metres_per_pixel / 2,
+    )
+    history = torch.stack(
+        [
+            straight_history((20.25, 30.5), (2.5, 1.25)),
+            straight_history((50.75, 40.125), (-1.5, 2.75)),
+        ]
+    )
+    index = torch.zeros(2, dtype=torch.int64)
+    metric = dataclasses.replace(SMALL, frame_m_per_px=0.04, candidates=64)
+    for config, equal in (
+        (metric, True),
+        (dataclasses.replace(metric, frame_m_per_px=None), False),
+    ):
+        model = new_cvae(4, config)
+        goals = GoalSampler(model, [coarse]).sample(
+            history, index, 6, torch.Generator().manual_seed(2), 3.0, walkable_only=False
+        )
+        fine_goals = GoalSampler(model, [fine]).sample(
+            2 * history, index, 6, torch.Generator().manual_seed(2), 3.0, walkable_only=False
+        )
+        close = torch.allclose(fine_goals, 2 * goals, atol=1e-3, rtol=1e-5)
+        assert close == equal, config
+
+
 def test_best_of_k_goal_error() -> None:
     goals = torch.tensor([[[0.0, 0.0], [10.0, 0.0]], [[3.0, 4.0], [10.0, 1.0]]])  # [K 2, A 2]
     truth = torch.tensor([[3.0, 0.0], [10.0, 3.0]])

@@ -3,7 +3,9 @@
 A conditional VAE on the destination alone (in the spirit of PECNet's endpoint VAE), the light
 alternative to the paper's U-Net Goal Sampling Network (spec 5). Everything is in a pedestrian's
 own frame: the origin is its last observed position p_7 and lengths are divided by
-``length_scale_px``.
+``length_scale_px``. With ``frame_m_per_px`` set, that frame is also scaled to a common
+resolution (one model pixel = ``frame_m_per_px`` metres on every map), so that pedestrians and
+terrain look the same size on maps drawn at different scales (ETH/UCY: 0.020-0.045 m/px).
 
 * condition c = [MLP(history offsets p_t - p_7, t < 7), CNN(terrain patch around p_7)]
 * encoder q(z | c, p_T - p_7) = N(mu, diag(sigma^2)), prior N(0, I), z of ``latent_dim``
@@ -52,6 +54,9 @@ class EndpointCVAEConfig(DictConfig):
         best_of_k_walkable: whether the best-of-K protocol keeps goals on walkable cells;
             chosen on validation with ``sample_sigma`` (it depends on how well the dataset's
             maps fit where people walk).
+        frame_m_per_px: metres per model pixel: when set, every px length above
+            (``length_scale_px``, ``cell_px``, ``recon_sigma_px``) is a model pixel of this
+            many metres, whatever the scene's resolution; None: the scene's own pixels.
     """
 
     obs_len: int = 8
@@ -66,6 +71,7 @@ class EndpointCVAEConfig(DictConfig):
     candidates: int = 300
     kmeans_iters: int = 10
     best_of_k_walkable: bool = False
+    frame_m_per_px: float | None = None
 
 
 def _mlp(*dims: int) -> nn.Sequential:
@@ -147,19 +153,24 @@ class EndpointCVAE(nn.Module):
 
     # -- the goal-sampler interface (`GoalSampler`, the training loop): absolute pixels --------
     def _inputs(self, context, history_px: Tensor, scene_index: Tensor, mirror=None):
-        """(frames, scaled history offsets, terrain patches) in each pedestrian's own frame."""
+        """(frames ``[A, 2, 2]``, length unit ``[A, 1]`` px, scaled history offsets, terrain
+        patches) in each pedestrian's own frame; the unit is ``length_scale_px`` model pixels
+        expressed in the pedestrian's scene pixels."""
         frames = heading_frames(history_px, mirror)
-        offsets = own_frame(history_px, frames, self.config.length_scale_px)
+        scale = context.scene_px_per_model_px[scene_index]  # [A]
+        unit = (self.config.length_scale_px * scale)[:, None]
+        offsets = own_frame(history_px, frames, unit[:, :, None])
+        # The patches' cells are already cell_px model pixels on every scene (`GoalSampler`).
         patches = context.patches(scene_index, history_px[:, -1], frames)
-        return frames, offsets, patches
+        return frames, unit, offsets, patches
 
     def batch_loss(
         self, context, history_px: Tensor, goal_px: Tensor, scene_index: Tensor, mirror: Tensor
     ) -> Tensor:
         """`loss` in each pedestrian's (randomly mirrored) own frame."""
-        frames, offsets, patches = self._inputs(context, history_px, scene_index, mirror)
+        frames, unit, offsets, patches = self._inputs(context, history_px, scene_index, mirror)
         local_goal = torch.einsum("aji,aj->ai", frames, goal_px - history_px[:, -1])
-        return self.loss(offsets, patches, local_goal / self.config.length_scale_px)
+        return self.loss(offsets, patches, local_goal / unit)
 
     def draw(
         self,
@@ -175,12 +186,10 @@ class EndpointCVAE(nn.Module):
         """``[k, A, 2]`` goals from draws of z (`nsp_env.goals.condense.pick_goals`):
         ``candidates`` draws condensed by k-means, or k independent draws."""
         cfg = self.config
-        frames, offsets, patches = self._inputs(context, history_px, scene_index)
+        frames, unit, offsets, patches = self._inputs(context, history_px, scene_index)
         n = candidates_needed(k, condense, walkable_only, cfg.candidates)
         draws = self.sample(offsets, patches, n, generator, sigma)
-        goals = history_px[:, -1] + torch.einsum("aij,kaj->kai", frames, draws) * (
-            cfg.length_scale_px
-        )
+        goals = history_px[:, -1] + torch.einsum("aij,kaj->kai", frames, draws) * unit
         return pick_goals(
             goals,
             k,

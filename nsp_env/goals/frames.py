@@ -23,9 +23,10 @@ def heading_frames(history_px: Tensor, mirror: Tensor | None = None) -> Tensor:
     return frames
 
 
-def own_frame(history_px: Tensor, frames: Tensor | None, scale: float) -> Tensor:
+def own_frame(history_px: Tensor, frames: Tensor | None, scale: float | Tensor) -> Tensor:
     """History offsets p_t - p_last in each pedestrian's frame (``frames`` ``[A, 2, 2]`` maps
-    own -> map; identity when None), divided by ``scale``: ``[A, obs - 1, 2]``."""
+    own -> map; identity when None), divided by ``scale`` (a float, or per pedestrian
+    ``[A, 1, 1]``): ``[A, obs - 1, 2]``."""
     offsets = history_px[:, :-1] - history_px[:, -1:]
     if frames is not None:
         offsets = torch.einsum("aji,atj->ati", frames, offsets)  # R^T (p - p_last)

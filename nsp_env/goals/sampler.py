@@ -33,7 +33,20 @@ class GoalSampler:
     ):
         self.model = model.eval()
         cfg = model.config
-        self.patches = TerrainPatches(scenes, cfg.cell_px, cfg.patch_cells)
+        items = scenes.items() if isinstance(scenes, Mapping) else enumerate(scenes)
+        ordered = [scene for _, scene in sorted(items, key=lambda item: item[0])]
+        model_m_per_px = getattr(cfg, "frame_m_per_px", None)
+        #: ``[S]`` scene pixels per model pixel, by ``scene_index``: ones for a model that works
+        #: in scene pixels, else model_m_per_px / the scene's metres per pixel.
+        self.scene_px_per_model_px = torch.tensor(
+            [
+                1.0 if model_m_per_px is None else model_m_per_px / scene.metres_per_pixel
+                for scene in ordered
+            ],
+            dtype=torch.float32,
+        )
+        cells = (cfg.cell_px * self.scene_px_per_model_px).tolist()
+        self.patches = TerrainPatches(ordered, cells, cfg.patch_cells)
         self.walkable = WalkableLookup(scenes)
         self.card: dict = {}
 

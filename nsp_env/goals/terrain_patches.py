@@ -29,23 +29,32 @@ class TerrainPatches:
 
     Args:
         scenes: the scenes, in ``scene_index`` order (a sequence or ``{index: scene}``).
-        cell_px: side of one coarse cell, map pixels.
+        cell_px: side of one coarse cell, map pixels: one for all scenes, or one per scene (a
+            sampler working at a common metric resolution, `GoalSampler`).
         size: cells per patch side (even: the pedestrian sits at the corner of the 4 centre
             cells).
     """
 
     def __init__(
-        self, scenes: Sequence[Scene] | Mapping[int, Scene], cell_px: float, size: int
+        self,
+        scenes: Sequence[Scene] | Mapping[int, Scene],
+        cell_px: float | Sequence[float],
+        size: int,
     ) -> None:
-        if cell_px <= 0 or size < 2:
-            raise ValueError(f"need cell_px > 0 and size >= 2, got {cell_px}, {size}")
         items = scenes.items() if isinstance(scenes, Mapping) else enumerate(scenes)
         ordered = dict(sorted(items))
         if list(ordered) != list(range(len(ordered))):
             raise ValueError("scenes must be indexed 0..S-1 (a batch's scene_index)")
-        self.cell_px, self.size = float(cell_px), int(size)
+        cells = [float(cell_px)] * len(ordered) if np.isscalar(cell_px) else list(cell_px)
+        if len(cells) != len(ordered) or min(cells, default=1.0) <= 0 or size < 2:
+            raise ValueError(
+                f"need cell_px > 0 (one, or one per scene) and size >= 2, got {cell_px}, {size}"
+            )
+        self.size = int(size)
+        #: ``[S]`` each scene's cell side, px.
+        self.cell_px = torch.tensor(cells, dtype=torch.float32)
         planes, shapes = [], []
-        for scene in ordered.values():
+        for scene, cell_px in zip(ordered.values(), cells, strict=True):
             h, w = scene.labels.shape
             gh, gw = int(np.ceil(h / cell_px)), int(np.ceil(w / cell_px))
             stack = np.stack(
@@ -65,9 +74,9 @@ class TerrainPatches:
         self._shape = torch.tensor(shapes, dtype=torch.int64)  # [S, 2] (rows, cols)
         starts = torch.tensor([0] + [h * w for h, w in shapes], dtype=torch.int64).cumsum(0)
         self._start = starts[:-1]
-        half = (torch.arange(self.size, dtype=torch.float32) - (self.size - 1) / 2) * self.cell_px
+        half = torch.arange(self.size, dtype=torch.float32) - (self.size - 1) / 2
         gy, gx = torch.meshgrid(half, half, indexing="ij")
-        self._offsets = torch.stack([gx, gy], -1).reshape(-1, 2)  # [P*P, 2] (x, y), px
+        self._offsets = torch.stack([gx, gy], -1).reshape(-1, 2)  # [P*P, 2] (x, y), cells
 
     def __call__(
         self, scene_index: Tensor, centre_px: Tensor, frames: Tensor | None = None
@@ -77,11 +86,12 @@ class TerrainPatches:
         ``frames`` ``[A, 2, 2]`` maps patch offsets to map offsets (default: identity), so
         that row r, column c of the patch shows the map at ``centre + frames @ offset(r, c)``.
         """
+        cell_px = self.cell_px.to(centre_px.dtype)[scene_index][:, None, None]  # [A, 1, 1]
         offsets = self._offsets.to(centre_px.dtype)
         if frames is not None:
             offsets = torch.einsum("aij,pj->api", frames.to(centre_px.dtype), offsets)
-        points = centre_px[:, None, :] + offsets  # [A, P*P, 2]
-        cell = torch.floor(points / self.cell_px).to(torch.int64)
+        points = centre_px[:, None, :] + offsets * cell_px  # [A, P*P, 2]
+        cell = torch.floor(points / cell_px).to(torch.int64)
         rows, cols = self._shape[scene_index].unbind(-1)  # [A]
         inside = (
             (cell[..., 0] >= 0)

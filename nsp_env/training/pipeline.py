@@ -255,7 +255,7 @@ def _train_goal_sampler(
         scenes_of(train, prefix, root),
         scenes_of(val, prefix, root),
         config,
-        goal_model_config(goal_model),
+        goal_model_config(goal_model, dataset),
         resume=resume,
         card={"data": describe_data(dataset, run_info.get("fold")), **run_info},
     )
