@@ -781,6 +781,19 @@ def test_fresh_run_ignores_the_old_folder(tmp_path, goal_data, unbroken) -> None
     assert_same_best(unbroken[0], out)
 
 
+def test_resume_refuses_a_run_of_another_model_config(tmp_path, goal_data, unbroken) -> None:
+    """Resuming a folder trained with other settings (here the metric frame switched on) would
+    continue its weights under the new ones: refused, with the way out; --no-resume works."""
+    out = tmp_path / "goals"
+    run_training(out, goal_data)
+    train, val, scenes = goal_data
+    metric = dataclasses.replace(SMALL, frame_m_per_px=0.04)
+    with pytest.raises(ValueError, match=r"frame_m_per_px: None -> 0.04.*--no-resume"):
+        train_goal_sampler(out, train, val, scenes, scenes, train_config(), metric)
+    train_goal_sampler(out, train, val, scenes, scenes, train_config(), metric, resume=False)
+    assert load_endpoint_cvae(out / "best.safetensors")[0].config.frame_m_per_px == 0.04
+
+
 def test_sampling_in_blocks_changes_no_goal(monkeypatch) -> None:
     """The decoder and k-means run a block of pedestrians at a time (bounded memory on the
     large univ test set); tiny blocks give the goals of one block, to float rounding."""

@@ -147,6 +147,9 @@ def train_goal_sampler(
         model = EndpointCVAE(model_config)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     start, best = 0, {"val_goal_error_px": math.inf, "epoch": -1}
+    if resume and last.exists():
+        # Before resume_state restores the RNG: loading a model draws from it.
+        refuse_other_model(best_path, model.config)
     state = resume_state(last) if resume else None
     if state is not None:
         model.load_state_dict(state["model"])
@@ -194,6 +197,28 @@ def train_goal_sampler(
     if isinstance(model, EndpointCVAE):
         return choose_sampling(best_path, val, val_scenes)
     return load_goal_sampler(best_path)[1]
+
+
+#: Config fields `choose_sampling` sets after training (not part of what was trained).
+TUNED_FIELDS = ("sample_sigma", "best_of_k_walkable")
+
+
+def refuse_other_model(best_path: Path, config: EndpointCVAEConfig | GoalUNetConfig) -> None:
+    """Raise ValueError when the run in ``best_path``'s folder trained another model config
+    (resuming would continue its weights under the new settings)."""
+    if not best_path.exists():
+        return
+    saved, _ = load_goal_sampler(best_path)
+    old, new = saved.config.to_dict(), config.to_dict()
+    differ = sorted(
+        k for k in old.keys() | new.keys() if k not in TUNED_FIELDS and old.get(k) != new.get(k)
+    )
+    if type(saved.config) is not type(config) or differ:
+        changes = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in differ)
+        raise ValueError(
+            f"{best_path.parent} holds a goal sampler trained with another config ({changes}); "
+            "pass --no-resume to start over there, or a new --out"
+        )
 
 
 def choose_sampling(best_path: Path, val: WindowBatch, val_scenes: list[Scene]) -> dict:
