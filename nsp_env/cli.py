@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import sys
 import time
@@ -20,6 +21,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {value}")
     return value
 
 
@@ -218,6 +229,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "(run/goals_unet)",
     )
     p.add_argument(
+        "--goal-frame-m-per-px",
+        type=_positive_float,
+        default=None,
+        metavar="M",
+        help="--stage goals, cvae: see every map at one resolution of M metres per model pixel "
+        "(default: each scene's own pixels; docs/goals.md measures 0.0225 on ETH/UCY)",
+    )
+    p.add_argument(
         "--kl-weight",
         type=float,
         default=1.0,
@@ -278,6 +297,7 @@ def _run_train(args: argparse.Namespace) -> int:
         command=args.command_line,
         kl_weight=args.kl_weight,
         refit=args.refit,
+        goal_frame_m_per_px=args.goal_frame_m_per_px,
     )
     return 0
 

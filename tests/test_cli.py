@@ -166,9 +166,11 @@ def test_evaluate_sampler_goals_refused_for_trajnet() -> None:
     [
         (["--dataset", "eth_ucy"], "needs a fold"),
         (["--dataset", "sdd", "--fold", "zara1"], "--fold is for eth_ucy"),
+        (["--stage", "goals", "--goal-model", "unet", "--goal-frame-m-per-px", "0.02"], "cvae"),
+        (["--stage", "goals", "--goal-frame-m-per-px", "0"], "positive finite number"),
     ],
 )
-def test_train_dataset_and_fold_must_agree(tmp_path: Path, args, message: str) -> None:
+def test_train_refuses_inconsistent_options(tmp_path: Path, args, message: str) -> None:
     result = run_cli("train", *args, "--out", str(tmp_path / "run"))
     assert result.returncode == 2 and message in result.stderr, result.stderr
     assert "Traceback" not in result.stderr and not (tmp_path / "run").exists()

@@ -65,20 +65,17 @@ GOAL_TRAIN_DEFAULTS = {
 }
 
 
-#: The endpoint CVAE's model pixel on ETH/UCY, m: the maps are drawn at 0.020-0.023 m/px except
-#: eth's 0.045, so in scene pixels the eth fold would be tested on pedestrians and terrain half
-#: the size it trained on (and the other folds would train on two scales).
-ETH_UCY_FRAME_M_PER_PX = 0.0225
-
-
-def goal_model_config(name: str, dataset: str = "sdd") -> EndpointCVAEConfig | GoalUNetConfig:
-    """The default config of a goal model by its CLI name ("cvae" or "unet") for ``dataset``
-    ("sdd": scene pixels, as NSP; "eth_ucy": the CVAE in a common metric frame)."""
+def goal_model_config(
+    name: str, frame_m_per_px: float | None = None
+) -> EndpointCVAEConfig | GoalUNetConfig:
+    """The default config of a goal model by its CLI name ("cvae" or "unet"); the CVAE in a
+    common metric frame of ``frame_m_per_px`` metres per model pixel when given (an experiment
+    that did not help on ETH/UCY, docs/goals.md), else in scene pixels."""
     if name == "cvae":
-        if dataset == "eth_ucy":
-            return EndpointCVAEConfig(frame_m_per_px=ETH_UCY_FRAME_M_PER_PX)
-        return EndpointCVAEConfig()
+        return EndpointCVAEConfig(frame_m_per_px=frame_m_per_px)
     if name == "unet":
+        if frame_m_per_px is not None:
+            raise ValueError("the U-Net works in scene pixels (no frame_m_per_px)")
         return GoalUNetConfig()
     raise ValueError(f"unknown goal model {name!r}; choose cvae or unet")
 

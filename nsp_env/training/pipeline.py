@@ -73,6 +73,7 @@ def run_training(
     kl_weight: float = 1.0,
     command: str = "nsp-env train",
     refit: bool = False,
+    goal_frame_m_per_px: float | None = None,
 ) -> None:
     """Train the requested stage(s) of NSP-SFM into ``out``: on the NSP SDD windows, or on one
     ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold.
@@ -85,6 +86,11 @@ def run_training(
         raise ValueError(
             "--refit trains one stage (--stage goal or collision) for a fixed --epochs, the "
             "epoch count chosen on a run that held the validation videos out"
+        )
+    if goal_frame_m_per_px is not None and (stage != "goals" or goal_model != "cvae"):
+        raise ValueError(
+            "--goal-frame-m-per-px is an option of the endpoint CVAE goal sampler "
+            "(--stage goals --goal-model cvae)"
         )
     data = load_training_data(dataset, fold, root)
     out.mkdir(parents=True, exist_ok=True)
@@ -133,6 +139,7 @@ def run_training(
             seed,
             resume,
             goal_model,
+            goal_frame_m_per_px,
         )
         return
     atomic_write_text(out / "run.json", json.dumps(run_info, indent=2))
@@ -218,6 +225,7 @@ def _train_goal_sampler(
     seed: int,
     resume: bool,
     goal_model: str = "cvae",
+    frame_m_per_px: float | None = None,
 ) -> None:
     """``--stage goals``: the endpoint CVAE into ``out/goals`` or the U-Net into
     ``out/goals_unet`` (each with its own run.json)."""
@@ -255,7 +263,7 @@ def _train_goal_sampler(
         scenes_of(train, prefix, root),
         scenes_of(val, prefix, root),
         config,
-        goal_model_config(goal_model, dataset),
+        goal_model_config(goal_model, frame_m_per_px),
         resume=resume,
         card={"data": describe_data(dataset, run_info.get("fold")), **run_info},
     )
