@@ -184,6 +184,9 @@ def test_bad_reset_options() -> None:
         env.reset(seed=0, options={"position": [[0, 0]]})
     with pytest.raises(ValueError, match="positions_px must have shape"):
         env.reset(seed=0, options={"positions_px": np.zeros((3, 2))})
+    with pytest.raises(ValueError, match="velocities_px contains NaN"):
+        n = env.config.n_agents
+        env.reset(seed=0, options={"velocities_px": np.full((n, 2), np.nan)})
 
 
 def _towards_centre(env) -> dict:

@@ -28,3 +28,8 @@ def test_env_starts_from_windows_with_sampled_goals() -> None:
     state = env.sim.state
     assert torch.allclose(state.goal[0], options["goals_px"])
     assert torch.allclose(state.position[0], history[:, -1])
+    # The observed velocity (6 px per 0.4 s frame along +x), and a deadline at that speed.
+    torch.testing.assert_close(state.velocity[0], torch.tensor([[15.0, 0.0]]).expand(6, 2))
+    distance = torch.linalg.vector_norm(options["goals_px"] - history[:, -1], dim=-1)
+    slack = env.sim.config.spawn.deadline_slack
+    torch.testing.assert_close(state.time_left[0], (slack * distance / 15.0).clamp_min(0.4))

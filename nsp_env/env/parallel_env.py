@@ -55,7 +55,7 @@ from nsp_env.scenes import Scene, load_scene
 if TYPE_CHECKING:
     from policies.base import Policy
 
-RESET_OPTIONS = ("positions_px", "goals_px")
+RESET_OPTIONS = ("positions_px", "goals_px", "velocities_px")
 STATE_FEATURES = 7  # x, y, vx, vy, goal x, goal y, alive
 
 
@@ -261,7 +261,8 @@ class CrowdEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
-        """Start an episode. ``options`` may give ``positions_px`` and ``goals_px`` ([N, 2])."""
+        """Start an episode. ``options`` may give ``positions_px``, ``goals_px`` and
+        ``velocities_px`` ([N, 2], px and px/s; `CrowdSimulator.reset`)."""
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:

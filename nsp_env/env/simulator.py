@@ -259,6 +259,7 @@ class CrowdSimulator:
         seed: int | None = None,
         positions_px: Tensor | np.ndarray | None = None,
         goals_px: Tensor | np.ndarray | None = None,
+        velocities_px: Tensor | np.ndarray | None = None,
     ) -> CrowdState:
         """Start new episodes in all environments.
 
@@ -266,6 +267,9 @@ class CrowdSimulator:
             seed: seeds the generator; None continues its stream (fresh entropy on first use).
             positions_px: optional ``[B, N, 2]`` (or ``[N, 2]``, shared) start positions, px.
             goals_px: optional goals of the same shape, px.
+            velocities_px: optional start velocities of the same shape, px/s (e.g. observed
+                ones, `nsp_env.goals.sampler.start_from_windows`); else a sampled speed
+                towards the goal. The arrival deadline follows from either speed.
         """
         if seed is not None or not self._seeded:
             self.seed(seed)
@@ -285,7 +289,9 @@ class CrowdSimulator:
                 spawn.candidates,
                 g,
             )
-        velocity, time_left = self._start_motion(position, goal)
+        velocity, time_left = self._start_motion(
+            position, goal, self._given(velocities_px, "velocities_px")
+        )
         alive = torch.ones(b, n, dtype=torch.bool, device=self.device)
         self.state = CrowdState(position, velocity, goal, time_left, alive)
         self.step_count = 0
@@ -313,21 +319,27 @@ class CrowdSimulator:
             raise ValueError(f"{name} contains NaN or infinite values")
         return t
 
-    def _start_motion(self, position: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
-        """Start velocity (towards the goal at a sampled speed) and arrival deadline."""
+    def _start_motion(
+        self, position: Tensor, goal: Tensor, velocity: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Start velocity (``velocity`` if given, else towards the goal at a sampled speed)
+        and arrival deadline (the distance at that speed, at least the minimum speed)."""
         spawn, mpp, g = self.config.spawn, self.metres_per_pixel, self.generator
         shape = position.shape[:-1]
-        speed = spawn.preferred_speed_mps + spawn.speed_std_mps * torch.randn(
-            shape, generator=g, device=self.device
-        )
-        speed = speed.clamp_min(spawn.min_speed_mps) / mpp  # px/s
         to_goal = goal - position
         distance = torch.linalg.vector_norm(to_goal, dim=-1)
-        heading = torch.atan2(to_goal[..., 1], to_goal[..., 0])
-        heading = heading + spawn.heading_jitter_rad * (
-            2 * torch.rand(shape, generator=g, device=self.device) - 1
-        )
-        velocity = speed.unsqueeze(-1) * torch.stack([heading.cos(), heading.sin()], -1)
+        if velocity is not None:
+            speed = torch.linalg.vector_norm(velocity, dim=-1).clamp_min(spawn.min_speed_mps / mpp)
+        else:
+            speed = spawn.preferred_speed_mps + spawn.speed_std_mps * torch.randn(
+                shape, generator=g, device=self.device
+            )
+            speed = speed.clamp_min(spawn.min_speed_mps) / mpp  # px/s
+            heading = torch.atan2(to_goal[..., 1], to_goal[..., 0])
+            heading = heading + spawn.heading_jitter_rad * (
+                2 * torch.rand(shape, generator=g, device=self.device) - 1
+            )
+            velocity = speed.unsqueeze(-1) * torch.stack([heading.cos(), heading.sin()], -1)
         time_left = spawn.deadline_slack * distance / speed
         return velocity, time_left.clamp_min(self.config.dt)
 
