@@ -220,22 +220,22 @@ def reset_from_histories(
     """Start an episode from real observed frames instead of synthetic warm-ups.
 
     Resets ``sim`` with every agent at the last frame of its history (``[B, N, L, 2]`` or
-    ``[N, L, 2]``, px, L >= 2), sets its velocity to the last finite difference, optionally its
-    deadline (``time_left``, s; e.g. 12 x 0.4 s for an NSP window), and warm-starts the crowd
-    model, the background policy and ``policies`` from the histories (those without
-    ``warm_start`` are reset again at the new velocities). Returns the new state.
+    ``[N, L, 2]``, px, L >= 2) with its velocity the last finite difference, its deadline
+    ``time_left`` (s; e.g. 12 x 0.4 s for an NSP window; default: the distance to the goal at
+    that speed, `CrowdSimulator.reset`), and warm-starts the crowd model, the background
+    policy and ``policies`` from the histories (those without ``warm_start`` are reset again).
+    Returns the new state.
     """
     h = expand_histories(histories, sim.n_envs, sim.n_agents).to(sim.device)
     if h.shape[-2] < 2:
         raise ValueError("histories need at least 2 frames to give a velocity")
-    state = sim.reset(seed=seed, positions_px=h[..., -1, :], goals_px=goals_px)
     velocity = (h[..., -1, :] - h[..., -2, :]) / sim.config.dt
-    if time_left is None:
-        left = state.time_left
-    else:
+    state = sim.reset(
+        seed=seed, positions_px=h[..., -1, :], goals_px=goals_px, velocities_px=velocity
+    )
+    if time_left is not None:
         left = torch.as_tensor(time_left, dtype=state.time_left.dtype, device=sim.device)
-        left = left.expand_as(state.time_left).clone()
-    sim.state = state.replace(velocity=velocity, time_left=left)
+        sim.state = state.replace(time_left=left.expand_as(state.time_left).clone())
     sources = set()
     for policy in (sim.background_policy, *policies):
         if policy is None:
