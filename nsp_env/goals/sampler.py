@@ -34,19 +34,19 @@ class GoalSampler:
         self.model = model.eval()
         cfg = model.config
         items = scenes.items() if isinstance(scenes, Mapping) else enumerate(scenes)
-        ordered = [scene for _, scene in sorted(items, key=lambda item: item[0])]
         model_m_per_px = getattr(cfg, "frame_m_per_px", None)
         #: ``[S]`` scene pixels per model pixel, by ``scene_index``: ones for a model that works
         #: in scene pixels, else model_m_per_px / the scene's metres per pixel.
         self.scene_px_per_model_px = torch.tensor(
             [
                 1.0 if model_m_per_px is None else model_m_per_px / scene.metres_per_pixel
-                for scene in ordered
+                for _, scene in sorted(items, key=lambda item: item[0])
             ],
             dtype=torch.float32,
         )
+        # The same key order as TerrainPatches', which also checks the indices are 0..S-1.
         cells = (cfg.cell_px * self.scene_px_per_model_px).tolist()
-        self.patches = TerrainPatches(ordered, cells, cfg.patch_cells)
+        self.patches = TerrainPatches(scenes, cells, cfg.patch_cells)
         self.walkable = WalkableLookup(scenes)
         self.card: dict = {}
 
