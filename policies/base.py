@@ -219,39 +219,25 @@ def reset_from_histories(
 ):
     """Start an episode from real observed frames instead of synthetic warm-ups.
 
-    Resets ``sim`` with every agent at the last frame of its history (``[B, N, L, 2]`` or
-    ``[N, L, 2]``, px, L >= 2) with its velocity the last finite difference, its deadline
-    ``time_left`` (s; e.g. 12 x 0.4 s for an NSP window; default: the distance to the goal at
-    that speed, `CrowdSimulator.reset`), and warm-starts the crowd model, the background
-    policy and ``policies`` from the histories (those without ``warm_start`` are reset again).
-    Returns the new state.
+    `CrowdSimulator.reset` with ``histories_px`` (``[B, N, L, 2]`` or ``[N, L, 2]``, px,
+    L >= 2): every agent at the last frame of its history with the last finite difference as
+    velocity, the crowd model and the background policy warmed up on the frames; plus the
+    deadline ``time_left`` (s; e.g. 12 x 0.4 s for an NSP window; default: the distance to the
+    goal at that speed) and a warm start of ``policies`` that drive agents outside the
+    simulator (those without ``warm_start`` are reset again). Returns the new state.
     """
     h = expand_histories(histories, sim.n_envs, sim.n_agents).to(sim.device)
-    if h.shape[-2] < 2:
-        raise ValueError("histories need at least 2 frames to give a velocity")
-    velocity = (h[..., -1, :] - h[..., -2, :]) / sim.config.dt
-    state = sim.reset(
-        seed=seed, positions_px=h[..., -1, :], goals_px=goals_px, velocities_px=velocity
-    )
+    state = sim.reset(seed=seed, goals_px=goals_px, histories_px=h)
     if time_left is not None:
         left = torch.as_tensor(time_left, dtype=state.time_left.dtype, device=sim.device)
         sim.state = state.replace(time_left=left.expand_as(state.time_left).clone())
-    sources = set()
-    for policy in (sim.background_policy, *policies):
-        if policy is None:
+    for policy in policies:
+        if policy is sim.background_policy:
             continue
         if hasattr(policy, "warm_start"):
             policy.warm_start(sim, h)
         else:
             policy.reset(sim, sim.state.alive.clone(), sim.generator)
-        source = getattr(policy, "parameter_source", None)
-        if source is not None:
-            sources.add(id(source))
-    if id(sim.crowd_model) not in sources:
-        if hasattr(sim.crowd_model, "warm_start"):
-            sim.crowd_model.warm_start(h.reshape(-1, *h.shape[2:]), sim.state)
-        else:
-            sim.crowd_model.reset(sim.state)
     return sim.state
 
 

@@ -11,8 +11,9 @@ History and warm-up (documented choices, those of `nsp_env.models.crowd_model.NS
   agent at ``reset``) gets a straight-line history at its start velocity,
   p(-7 + m) = p - (7 - m) dt v, fed to both LSTMs (frames 1..7); its first point is the origin
   of the translated coordinates.
-* Real histories can replace it: `NSPPolicy.warm_start` (or `policies.base.reset_from_histories`),
-  e.g. to start from a dataset window's 8 observed frames.
+* Real histories can replace it: the ``histories_px`` reset option of the simulator and the env
+  (or `NSPPolicy.warm_start`, `policies.base.reset_from_histories`), e.g. to start from a dataset
+  window's 8 observed frames.
 * Receding window: every 12 steps the LSTMs are zeroed and warmed up again on each agent's last
   8 positions, which become its new origin (NSP is trained on 12-step rollouts).
 * An agent reset mid-episode (``reset`` with a subset of slots) gets the straight-line history
@@ -77,18 +78,7 @@ class NSPParameterSource(NSPCrowdModel):
 
     @torch.no_grad()
     def warm_start(self, histories: Tensor, state: CrowdState) -> None:
-        """Zero the LSTMs and warm them up on real histories ``[B * N, 8, 2]`` ending at ``state``.
-
-        Frames 1..7 are fed (frame 0 has no velocity) and frame 0 becomes the origin, exactly as
-        `nsp_env.models.window_rollout.rollout_windows` does on a dataset window.
-        """
-        a = state.n_envs * state.n_agents
-        h = histories.to(state.position).reshape(a, -1, 2)
-        if h.shape[1] != self.config.obs_len:
-            raise ValueError(f"NSP warm-up needs {self.config.obs_len} frames, got {h.shape[1]}")
-        self._history = h.clone()
-        self._warm(self._history)
-        self._fresh = True  # the last frame is the current state, already fed
+        super().warm_start(histories, state)
         self._synced = state.position
 
     @torch.no_grad()

@@ -187,6 +187,13 @@ def test_bad_reset_options() -> None:
     with pytest.raises(ValueError, match="velocities_px contains NaN"):
         n = env.config.n_agents
         env.reset(seed=0, options={"velocities_px": np.full((n, 2), np.nan)})
+    history = np.zeros((n, 8, 2)) + np.arange(8)[None, :, None]
+    with pytest.raises(ValueError, match=r"histories_px must have shape .* L >= 2"):
+        env.reset(seed=0, options={"histories_px": history[:, :1]})
+    with pytest.raises(ValueError, match="histories_px contains NaN"):
+        env.reset(seed=0, options={"histories_px": np.where(history > 6, np.inf, history)})
+    with pytest.raises(ValueError, match="do not also give positions_px"):
+        env.reset(seed=0, options={"histories_px": history, "positions_px": history[:, -1]})
 
 
 def _towards_centre(env) -> dict:

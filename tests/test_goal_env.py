@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from nsp_env.env.parallel_env import CrowdEnv
@@ -27,9 +28,32 @@ def test_env_starts_from_windows_with_sampled_goals() -> None:
     assert len(obs) == len(last)
     state = env.sim.state
     assert torch.allclose(state.goal[0], options["goals_px"])
+    assert torch.equal(options["histories_px"], history)
     assert torch.allclose(state.position[0], history[:, -1])
     # The observed velocity (6 px per 0.4 s frame along +x), and a deadline at that speed.
     torch.testing.assert_close(state.velocity[0], torch.tensor([[15.0, 0.0]]).expand(6, 2))
     distance = torch.linalg.vector_norm(options["goals_px"] - history[:, -1], dim=-1)
     slack = env.sim.config.spawn.deadline_slack
     torch.testing.assert_close(state.time_left[0], (slack * distance / 15.0).clamp_min(0.4))
+
+
+def test_env_nsp_crowd_warms_up_on_the_observed_frames() -> None:
+    """``histories_px``: the env's NSP crowd keeps the given frames as its LSTM history (the
+    warm-up and the receding window use them), and refuses fewer frames than NSP observes."""
+    env = CrowdEnv("plaza", n_agents=4, crowd_model="nsp")
+    turn = torch.tensor([[0.0, 0.0], [1.0, 0.5], [2.0, 1.5], [3.0, 3.0]])
+    steps = torch.tensor([8.0, 0.0]) + turn[:, None] * torch.linspace(-1, 1, 8)[None, :, None]
+    history = torch.tensor([900.0, 700.0]) + steps.cumsum(1)
+    env.reset(seed=0, options={"histories_px": history})
+    crowd = env.sim.crowd_model
+    torch.testing.assert_close(crowd._history, history)
+    torch.testing.assert_close(env.sim.state.position[0], history[:, -1])
+    h, _ = crowd.goal_state
+    straight = CrowdEnv("plaza", n_agents=4, crowd_model="nsp")
+    straight.reset(
+        seed=0,
+        options={"positions_px": history[:, -1], "velocities_px": env.sim.state.velocity[0]},
+    )
+    assert not torch.allclose(h, straight.sim.crowd_model.goal_state[0])
+    with pytest.raises(ValueError, match="NSP warms its LSTMs up on 8 observed frames"):
+        env.reset(seed=0, options={"histories_px": history[:, -3:]})

@@ -234,6 +234,44 @@ def test_nsp_policy_reproduces_nsp_one_step_prediction(
     assert pairs > 0 and env_force > 0  # the comparison exercised F_col and F_env
 
 
+@pytest.mark.data
+def test_env_nsp_crowd_warmed_on_histories_reproduces_the_window_rollout(
+    nsp, nsp_windows, data_root: Path
+) -> None:
+    """The env's own NSP crowd (`NSPCrowdModel`, no policy) started with ``histories_px``
+    warms its LSTMs on the observed frames: its 12 steps are NSP's window rollout."""
+    from nsp_env.models.crowd_model import NSPCrowdModel
+
+    model, _ = nsp
+    window = nsp_windows[0]
+    scene = load_scene(f"sdd/{window.scene_names[0]}", root=data_root)
+    config = dataclasses.replace(
+        _window_sim(window, NSPPolicy(model), data_root).config, contact_mode="sense"
+    )
+    sim = CrowdSimulator(
+        scene, config, crowd_model=NSPCrowdModel(model), force_config=model.config.force_config()
+    )
+    _start(sim, window)
+    frames = []
+    for _ in range(12):
+        sim.step()
+        frames.append(sim.state.position[0])
+    with torch.no_grad():
+        expected = rollout_windows(model, window, fields={0: sim.field})
+    torch.testing.assert_close(torch.stack(frames, 1), expected, atol=1e-2, rtol=0)
+    # The default straight-line warm-up from the same start state gives another first step.
+    last, previous = window.positions[:, 7], window.positions[:, 6]
+    state = sim.reset(
+        seed=3,
+        positions_px=last,
+        goals_px=window.goals_oracle,
+        velocities_px=(last - previous) / 0.4,
+    )
+    sim.state = state.replace(time_left=torch.full_like(state.time_left, 12 * 0.4))
+    sim.step()
+    assert not torch.allclose(sim.state.position[0], expected[:, 0], atol=1e-2, rtol=0)
+
+
 def test_nsp_policy_is_the_fast_path_and_validates(nsp) -> None:
     model, cvae = nsp
     policy = NSPPolicy(model, cvae, stochastic=True)

@@ -55,7 +55,7 @@ from nsp_env.scenes import Scene, load_scene
 if TYPE_CHECKING:
     from policies.base import Policy
 
-RESET_OPTIONS = ("positions_px", "goals_px", "velocities_px")
+RESET_OPTIONS = ("positions_px", "goals_px", "velocities_px", "histories_px")
 STATE_FEATURES = 7  # x, y, vx, vy, goal x, goal y, alive
 
 
@@ -262,7 +262,9 @@ class CrowdEnv(ParallelEnv):
         self, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """Start an episode. ``options`` may give ``positions_px``, ``goals_px`` and
-        ``velocities_px`` ([N, 2], px and px/s; `CrowdSimulator.reset`)."""
+        ``velocities_px`` ([N, 2], px and px/s), or ``histories_px`` ([N, L, 2] observed
+        positions, px, ``dt`` apart, ending at the start; the crowd warms up on them) with
+        ``goals_px`` (`CrowdSimulator.reset`)."""
         options = dict(options or {})
         unknown = sorted(set(options) - set(RESET_OPTIONS))
         if unknown:

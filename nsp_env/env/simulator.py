@@ -260,6 +260,7 @@ class CrowdSimulator:
         positions_px: Tensor | np.ndarray | None = None,
         goals_px: Tensor | np.ndarray | None = None,
         velocities_px: Tensor | np.ndarray | None = None,
+        histories_px: Tensor | np.ndarray | None = None,
     ) -> CrowdState:
         """Start new episodes in all environments.
 
@@ -270,7 +271,22 @@ class CrowdSimulator:
             velocities_px: optional start velocities of the same shape, px/s (e.g. observed
                 ones, `nsp_env.goals.sampler.start_from_windows`); else a sampled speed
                 towards the goal. The arrival deadline follows from either speed.
+            histories_px: optional observed past ``[B, N, L, 2]`` (or ``[N, L, 2]``), px, L >= 2
+                frames ``config.dt`` apart, ending at the start (e.g. a dataset window's 8
+                observed frames): each agent starts at its last frame with the last finite
+                difference as velocity, and the crowd model and the background policy warm up
+                on the frames (NSP's LSTMs on the last 8) instead of on a straight line at the
+                start velocity. Replaces ``positions_px`` and ``velocities_px``.
         """
+        history = self._given_histories(histories_px)
+        if history is not None:
+            if positions_px is not None or velocities_px is not None:
+                raise ValueError(
+                    "histories_px sets the start positions and velocities (its last frame and "
+                    "last finite difference); do not also give positions_px or velocities_px"
+                )
+            positions_px = history[..., -1, :]
+            velocities_px = (history[..., -1, :] - history[..., -2, :]) / self.config.dt
         if seed is not None or not self._seeded:
             self.seed(seed)
         b, n, g = self.n_envs, self.n_agents, self.generator
@@ -302,7 +318,38 @@ class CrowdSimulator:
             self.crowd_model.reset(self.state)
         if self.background_policy is not None:
             self.background_policy.reset(self, alive.clone(), self.generator)
+        if history is not None:
+            self.warm_start(history)
         return self.state
+
+    def warm_start(self, histories: Tensor) -> None:
+        """Warm the background policy and the crowd model up on observed positions
+        ``[B, N, L, 2]`` px ending at the current state (those without a ``warm_start`` keep
+        their reset). A force-model background policy warms its own source, which is the
+        crowd model."""
+        warmed = None
+        policy = self.background_policy
+        if policy is not None and hasattr(policy, "warm_start"):
+            policy.warm_start(self, histories)
+            warmed = getattr(policy, "parameter_source", None)
+        if warmed is not self.crowd_model and hasattr(self.crowd_model, "warm_start"):
+            self.crowd_model.warm_start(histories.reshape(-1, *histories.shape[2:]), self.state)
+
+    def _given_histories(self, value: Tensor | np.ndarray | None) -> Tensor | None:
+        if value is None:
+            return None
+        h = torch.as_tensor(np.asarray(value), dtype=torch.float32, device=self.device)
+        b, n = self.n_envs, self.n_agents
+        if h.ndim == 3 and h.shape[0] == n:
+            h = h.expand(b, *h.shape).clone()
+        if h.ndim != 4 or h.shape[:2] != (b, n) or h.shape[-1] != 2 or h.shape[2] < 2:
+            raise ValueError(
+                f"histories_px must have shape [N, L, 2] = [{n}, L, 2] or [B, N, L, 2] = "
+                f"[{b}, {n}, L, 2] with L >= 2 observed frames, got {list(h.shape)}"
+            )
+        if not torch.isfinite(h).all():
+            raise ValueError("histories_px contains NaN or infinite values")
+        return h
 
     def _given(self, value: Tensor | np.ndarray | None, name: str) -> Tensor | None:
         if value is None:

@@ -114,19 +114,15 @@ def start_from_windows(
     history_px: Tensor,
     scene_index: Tensor,
     generator: torch.Generator | None = None,
-    frame_dt: float = 0.4,
 ) -> dict[str, Tensor]:
     """Reset options that start a crowd from dataset windows: each pedestrian at its last
-    observed position with its last observed velocity (finite difference over ``frame_dt``
-    s, the windows' 2.5 fps), heading to one goal drawn by ``sampler`` (an independent draw,
-    walkable where possible).
+    observed position with its last observed velocity, the crowd warmed up on its observed
+    frames (``histories_px``: NSP's LSTMs see the window's 8 frames, as in prediction), heading
+    to one goal drawn by ``sampler`` (an independent draw, walkable where possible).
 
-    Use as ``env.reset(seed=s, options=start_from_windows(sampler, history, scene_index, g))``
-    with ``env``'s scene the windows' scene and ``n_agents`` = A.
+    ``history_px`` ``[A, L, 2]`` holds frames the env's ``dt`` apart (0.4 s, the windows' 2.5
+    fps, for NSP). Use as ``env.reset(seed=s, options=start_from_windows(sampler, history,
+    scene_index, g))`` with ``env``'s scene the windows' scene and ``n_agents`` = A.
     """
     goals = sampler.sample(history_px, scene_index, 1, generator, condense=False)[0]
-    return {
-        "positions_px": history_px[:, -1].clone(),
-        "goals_px": goals,
-        "velocities_px": (history_px[:, -1] - history_px[:, -2]) / frame_dt,
-    }
+    return {"histories_px": history_px.clone(), "goals_px": goals}

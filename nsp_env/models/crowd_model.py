@@ -6,6 +6,8 @@ an episode lasts far longer than 12 steps, so (documented choices):
 
 * **Warm-up at reset**: a synthetic straight-line history at the start velocity, p(-7 + m) =
   p - (7 - m) dt v for m = 1..7, is fed to both LSTMs, and the origin is its first point.
+  Real observed frames replace it (`NSPCrowdModel.warm_start`; the simulator's and the env's
+  ``histories_px`` reset option), e.g. a dataset window's 8 observed frames.
 * **Receding window**: every ``window`` steps (12, the prediction horizon NSP is trained on) the
   LSTMs are zeroed and warmed up again on each agent's actual last 8 positions, which also become
   its new origin. This keeps the inputs in the range the networks were trained on.
@@ -80,6 +82,26 @@ class NSPCrowdModel:
         self._history = history
         self._warm(history)
         self._fresh = True  # the current state is the history's last frame, already fed
+
+    @torch.no_grad()
+    def warm_start(self, histories: Tensor, state: CrowdState) -> None:
+        """Zero the LSTMs and warm them up on real histories ``[B * N, L >= 8, 2]`` (absolute
+        px, frames dt apart) ending at ``state``.
+
+        The last 8 frames are used: frames 1..7 are fed (frame 0 has no velocity) and frame 0
+        becomes the origin, exactly as `nsp_env.models.window_rollout.rollout_windows` does on a
+        dataset window.
+        """
+        a, obs = state.n_envs * state.n_agents, self.config.obs_len
+        h = histories.to(state.position).reshape(a, -1, 2)
+        if h.shape[1] < obs:
+            raise ValueError(
+                f"NSP warms its LSTMs up on {obs} observed frames; the histories have "
+                f"{h.shape[1]} (give at least {obs} frames per agent, 0.4 s apart)"
+            )
+        self._history = h[:, -obs:].clone()
+        self._warm(self._history)
+        self._fresh = True  # the last frame is the current state, already fed
 
     # -- parameters ------------------------------------------------------------------------
     @torch.no_grad()
