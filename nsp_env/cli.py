@@ -59,9 +59,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="simulate a crowd on a built-in scene, write a video, print collision and goal rates",
-        description="Simulate N pedestrians under NSP-SFM forces (hand-tuned social force "
-        "parameters tau = 0.5 s, k_nj = 25, k_env = 65 until an NSP checkpoint is shipped), "
-        "write a video with force arrows and print the collision rate and goal success.",
+        description="Simulate N pedestrians under NSP-SFM forces (by default the scene's "
+        "shipped NSP checkpoint: learned tau, k_nj and k_env), write a video with force arrows "
+        "and print the collision rate and goal success.",
     )
     p.add_argument("--scene", default="plaza", help="scene name or YAML path (default: plaza)")
     p.add_argument("--agents", type=_positive_int, default=100, help="number of pedestrians")
@@ -72,8 +72,10 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--model",
         default=None,
-        help="crowd model: nsp (the shipped SDD checkpoint; the default once "
-        "shipped), sf25, sf50, or nsp:<checkpoint path>",
+        help="crowd model: nsp (default: the scene's shipped checkpoint, sdd_crowd on "
+        "SDD-scale maps, the held-out fold's on an ETH/UCY map), sf25 or sf50 (hand-tuned "
+        "social force: tau 0.5 s, k_nj 25 or 50, k_env 65), or nsp:<checkpoint name or "
+        ".safetensors path>",
     )
     p.add_argument("--out", type=Path, default=Path("nsp_env_demo"), help="output folder")
     p.add_argument("--no-video", action="store_true", help="skip rendering the video")
