@@ -253,7 +253,14 @@ def test_shipped_sdd_goal_sampler_reproduces_its_model_card(sdd_test, data_root,
 def test_shipped_eth_ucy_goal_sampler_reproduces_its_model_card(data_root, fold) -> None:
     """A fold sampler's card: its test best-of-20 goal error in px and in metres, recomputed
     with walkable goals (every fold chose them on validation). univ is left out: its 24,334 test
-    windows take about 50 s to sample (measured, 2 threads)."""
+    windows take about 50 s to sample (measured, 2 threads).
+
+    The tolerance is the spread between CPUs, not within one: the cards were written on an
+    Intel host with AMX, and on an AMD host with AVX2 only the same code and seed gave 9.781
+    against 9.739 px (eth), 9.489 / 9.483 (hotel), 13.659 / 13.655 (zara1) and 10.861 / 10.864
+    (zara2). The kernels round float32 differently; k-means and the move to the nearest walkable
+    candidate are discrete steps that turn those last-bit differences into different goals for
+    a few pedestrians. On one machine the goals are bitwise reproducible (checked here)."""
     from nsp_env.evaluation.eth_ucy import load_eth_ucy_test, pixels_to_metres
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
     from nsp_env.goals.training import VALIDATION_SEED, protocol_goals, scenes_of
@@ -266,11 +273,12 @@ def test_shipped_eth_ucy_goal_sampler_reproduces_its_model_card(data_root, fold)
     goals = protocol_goals(sampler, batch, VALIDATION_SEED)
     card = sampler.card
     error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
-    assert error == pytest.approx(card["test_best_of_20_goal_error_px"], abs=1e-3)
+    assert torch.equal(goals, protocol_goals(sampler, batch, VALIDATION_SEED))
+    assert error == pytest.approx(card["test_best_of_20_goal_error_px"], rel=1e-2)
     goals_m = pixels_to_metres(goals[:, :, None], batch, data_root)[:, :, 0]
     truth_m = pixels_to_metres(batch.goals_oracle[:, None], batch, data_root)[:, 0]
     metres = float(best_of_k_goal_error(goals_m, truth_m).mean())
-    assert metres == pytest.approx(card["test_best_of_20_goal_error_m"], abs=1e-4)
+    assert metres == pytest.approx(card["test_best_of_20_goal_error_m"], rel=1e-2)
 
 
 def test_nsp_on_an_eth_ucy_map_is_the_fold_that_held_it_out() -> None:
