@@ -34,6 +34,21 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _time_step(text: str) -> int | str:
+    """A time step of a video on the 2.5 fps grid, an integer >= 0 (or "busiest")."""
+    if text == "busiest":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a time step (an integer >= 0, 0.4 s units), got {text!r}"
+        ) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a time step >= 0, got {value}")
+    return value
+
+
 def _seed(text: str) -> int:
     """A random seed: an integer 0 <= seed < 2**63 (torch.Generator's range)."""
     try:
@@ -77,6 +92,21 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "social force: tau 0.5 s, k_nj 25 or 50, k_env 65), or nsp:<checkpoint name or "
         ".safetensors path>",
     )
+    p.add_argument(
+        "--from-data",
+        nargs="?",
+        type=_time_step,
+        const="busiest",
+        default=None,
+        metavar="STEP",
+        help="start from the real crowd of an SDD video (--scene sdd/<video>; its raw "
+        "annotations, else its TrajNet file): every pedestrian observed over the 8 frames "
+        "ending at STEP (0.4 s units; default: the "
+        "busiest step), at its last position and velocity, NSP warmed up on its frames, its "
+        "first goal from the goals_sdd sampler (4.8 s ahead), then new goals as in the random "
+        "crowd; --agents is then the number of pedestrians found",
+    )
+    p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
     p.add_argument("--out", type=Path, default=Path("nsp_env_demo"), help="output folder")
     p.add_argument("--no-video", action="store_true", help="skip rendering the video")
     p.add_argument(
@@ -97,8 +127,18 @@ def _run_demo(args: argparse.Namespace) -> int:
     from nsp_env.rollout import run_rollout
     from nsp_env.scenes import load_scene
 
-    scene = load_scene(args.scene)
-    config = CrowdConfig(n_agents=args.agents, max_steps=args.steps, contact_mode=args.contact_mode)
+    scene = load_scene(args.scene, root=args.data)
+    reset_options, snapshot = {}, None
+    if args.from_data is not None:
+        reset_options, snapshot = _dataset_start(args, scene)
+        args.agents = len(snapshot["tracks"])
+    config = CrowdConfig(
+        n_agents=args.agents,
+        max_steps=args.steps,
+        contact_mode=args.contact_mode,
+        # A sampled goal is 4.8 s ahead (the sampler's horizon): walk on to new ones after it.
+        on_goal="respawn" if snapshot is not None else "leave",
+    )
     if args.model is None:
         args.model = default_crowd_model()
     crowd_model, force_config = make_crowd_model(args.model, scene, config)
@@ -107,11 +147,18 @@ def _run_demo(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.no_video:
-        rollout = run_rollout(sim, args.steps, seed=args.seed, progress=True)
+        rollout = run_rollout(
+            sim, args.steps, seed=args.seed, progress=True, reset_options=reset_options
+        )
         video = None
     else:
         video, rollout = record_rollout(
-            sim, args.out / "demo.mp4", args.steps, seed=args.seed, progress=True
+            sim,
+            args.out / "demo.mp4",
+            args.steps,
+            seed=args.seed,
+            progress=True,
+            reset_options=reset_options,
         )
     wall = time.perf_counter() - start
     two_r = 2 * sim.radius_px
@@ -132,6 +179,8 @@ def _run_demo(args: argparse.Namespace) -> int:
         "mean_time_to_goal_s": float(rollout.time_to_goal()[0]),
         "wall_time_s": round(wall, 2),
     }
+    if snapshot is not None:
+        summary["start"] = {**snapshot, "tracks": [int(t) for t in snapshot["tracks"]]}
     if video is not None:
         summary["video"] = str(video)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -156,6 +205,41 @@ def _run_demo(args: argparse.Namespace) -> int:
         print(f"video: {summary['video']}")
     print(f"summary: {args.out / 'summary.json'}")
     return 0
+
+
+def _dataset_start(args: argparse.Namespace, scene) -> tuple[dict, dict]:
+    """Reset options (``histories_px``, ``goals_px``) for the real crowd of an SDD video."""
+    import torch
+
+    from nsp_env.datasets.sdd_raw import load_raw_table, raw_dir
+    from nsp_env.datasets.snapshot import busiest_time, observed_crowd
+    from nsp_env.datasets.trajnet import load_trajnet_table
+    from nsp_env.goals import GoalSampler
+    from nsp_env.goals.sampler import start_from_windows
+
+    if not args.scene.startswith("sdd/"):
+        raise ValueError(
+            f"--from-data needs an SDD video scene (--scene sdd/<video>, e.g. sdd/coupa_0), "
+            f"got {args.scene!r}"
+        )
+    video = args.scene.removeprefix("sdd/")
+    if (raw_dir(args.data) / f"{video}.txt").is_file():
+        table = load_raw_table(video, args.data)  # its pedestrians are taken below
+    else:
+        table = load_trajnet_table(video, args.data)  # pedestrians only
+    step = busiest_time(table) if args.from_data == "busiest" else args.from_data
+    histories, tracks = observed_crowd(table, step)
+    history = torch.as_tensor(histories, dtype=torch.float32)
+    sampler = GoalSampler.from_checkpoint("goals_sdd", [scene])
+    generator = torch.Generator().manual_seed(args.seed)
+    index = torch.zeros(len(history), dtype=torch.int64)
+    options = start_from_windows(sampler, history, index, generator)
+    start = {"video": table.video, "step": step, "frame": step * table.frame_step, "tracks": tracks}
+    print(
+        f"{table.video}: {len(tracks)} pedestrians observed over the 8 frames ending at step "
+        f"{step} (frame {start['frame']}); goals from goals_sdd"
+    )
+    return options, start
 
 
 def _add_scenes(sub: argparse._SubParsersAction) -> None:

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -78,12 +79,15 @@ def run_rollout(
     render: Callable[[CrowdSimulator], np.ndarray] | None = None,
     progress: bool = False,
     alpha: Callable[[CrowdSimulator], Tensor | None] | None = None,
+    reset_options: Mapping[str, Any] | None = None,
 ) -> Rollout:
-    """Reset ``sim`` with ``seed`` and step it ``steps`` times under its crowd model.
+    """Reset ``sim`` with ``seed`` (and ``reset_options``, the keyword arguments of
+    `CrowdSimulator.reset`, e.g. ``histories_px``) and step it ``steps`` times under its crowd
+    model.
 
     ``render`` (optional) turns the simulator into a frame after the reset and every step.
     """
-    state = sim.reset(seed=seed)
+    state = sim.reset(seed=seed, **dict(reset_options or {}))
     positions, alive = [state.position.clone()], [state.alive.clone()]
     arrived_step = torch.full(state.alive.shape, -1, dtype=torch.int64)
     frames = [render(sim)] if render else []

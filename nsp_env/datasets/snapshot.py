@@ -1,0 +1,63 @@
+"""The crowd of a video at one moment: every agent observed over the last 8 frames.
+
+A crowd can start from such a snapshot instead of random positions (the ``histories_px`` reset
+option: each agent at its last observed position and velocity, NSP's LSTMs warmed up on its
+8 frames), with destinations from a goal sampler (`nsp_env.goals.sampler.start_from_windows`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nsp_env.datasets.neighbours import AgentTable
+from nsp_env.datasets.windows import PEDESTRIAN
+
+
+def _window_ends(table: AgentTable, obs_len: int, classes: tuple[int, ...]) -> np.ndarray:
+    """Rows that end ``obs_len`` consecutive steps of one track of the given classes.
+
+    The table is sorted by (track, time) with unique (track, time), so row r ends such a run
+    exactly when row r - obs_len + 1 is the same track ``obs_len - 1`` steps earlier.
+    """
+    lag = obs_len - 1
+    if table.time.shape[0] <= lag:
+        return np.zeros(0, dtype=np.int64)
+    same = table.track[lag:] == table.track[:-lag]
+    consecutive = table.time[lag:] - table.time[:-lag] == lag
+    wanted = np.isin(table.label[lag:], classes)
+    return np.flatnonzero(same & consecutive & wanted) + lag
+
+
+def busiest_time(
+    table: AgentTable, obs_len: int = 8, classes: tuple[int, ...] = (PEDESTRIAN,)
+) -> int:
+    """The time step (0.4 s units) at which the most agents have ``obs_len`` observed frames."""
+    ends = _window_ends(table, obs_len, classes)
+    if ends.size == 0:
+        raise ValueError(
+            f"{table.video}: no agent of classes {classes} is observed for {obs_len} "
+            "consecutive frames"
+        )
+    times = table.time[ends]
+    values, counts = np.unique(times, return_counts=True)
+    return int(values[np.argmax(counts)])  # the earliest of the busiest
+
+
+def observed_crowd(
+    table: AgentTable,
+    time: int,
+    obs_len: int = 8,
+    classes: tuple[int, ...] = (PEDESTRIAN,),
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(histories [A, obs_len, 2], tracks [A])``: every agent of ``classes`` present at each
+    of the steps ``time - obs_len + 1 .. time``, its positions in ``table.units``, by track id.
+    """
+    ends = _window_ends(table, obs_len, classes)
+    ends = ends[table.time[ends] == time]
+    if ends.size == 0:
+        raise ValueError(
+            f"{table.video}: nobody of classes {classes} is observed over the {obs_len} frames "
+            f"ending at step {time}; try nsp_env.datasets.snapshot.busiest_time"
+        )
+    rows = ends[:, None] - np.arange(obs_len - 1, -1, -1)[None, :]  # [A, obs_len], time order
+    return table.xy[rows], table.track[ends]
