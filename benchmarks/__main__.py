@@ -99,6 +99,17 @@ PEER_HEADER = (
 )
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else `platform.processor`)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks", description=__doc__.splitlines()[0]
@@ -128,13 +139,19 @@ def main(argv: list[str] | None = None) -> int:
     envs = args.envs or ([8] if args.quick else list(FULL_ENVS))
     sections = [s for s in args.sections if not (args.quick and s == "training")]
     torch.set_num_threads(args.threads)
+    cpu = cpu_model()
+    capability = torch.backends.cpu.get_cpu_capability()
     report: dict = {
         "torch": torch.__version__,
         "python": platform.python_version(),
         "threads": args.threads,
         "machine": platform.machine(),
+        # Results depend on the host: the same 2-core guest has been an Intel CPU with AMX
+        # and an AMD one with AVX2 only, 2-2.4x apart (docs/performance.md).
+        "cpu": cpu,
+        "cpu_capability": capability,
     }
-    print(f"torch {torch.__version__}, {args.threads} threads, float32, CPU")
+    print(f"torch {torch.__version__}, {args.threads} threads, float32, {cpu} ({capability})")
     if "step" in sections:
         print(
             "\nStep time, benchmark hall (200 agents per 1000 x 1000 px), median ms per 0.4 s "
