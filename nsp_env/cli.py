@@ -99,12 +99,12 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         const="busiest",
         default=None,
         metavar="STEP",
-        help="start from the real crowd of an SDD video (--scene sdd/<video>; its raw "
-        "annotations, else its TrajNet file): every pedestrian observed over the 8 frames "
-        "ending at STEP (0.4 s units; default: the "
-        "busiest step), at its last position and velocity, NSP warmed up on its frames, its "
-        "first goal from the goals_sdd sampler (4.8 s ahead), then new goals as in the random "
-        "crowd; --agents is then the number of pedestrians found",
+        help="start from the real crowd of the scene's video (sdd/<video>: raw annotations, "
+        "else TrajNet; eth_ucy/<scene>: its Social-GAN test file): every pedestrian observed "
+        "over the 8 frames ending at STEP (0.4 s units; default: the busiest step), at its "
+        "last position and velocity, NSP warmed up on its frames, its first goal from the "
+        "scene's goal sampler (4.8 s ahead), then new goals as in the random crowd; --agents "
+        "is then the number of pedestrians found",
     )
     p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
     p.add_argument("--out", type=Path, default=Path("nsp_env_demo"), help="output folder")
@@ -208,36 +208,38 @@ def _run_demo(args: argparse.Namespace) -> int:
 
 
 def _dataset_start(args: argparse.Namespace, scene) -> tuple[dict, dict]:
-    """Reset options (``histories_px``, ``goals_px``) for the real crowd of an SDD video."""
+    """Reset options (``histories_px``, ``goals_px``) for the real crowd of a scene's video."""
     import torch
 
-    from nsp_env.datasets.sdd_raw import load_raw_table, raw_dir
-    from nsp_env.datasets.snapshot import busiest_time, observed_crowd
-    from nsp_env.datasets.trajnet import load_trajnet_table
+    from nsp_env.datasets.snapshot import (
+        busiest_time,
+        goal_sampler_name,
+        observed_crowd,
+        scene_table,
+    )
     from nsp_env.goals import GoalSampler
     from nsp_env.goals.sampler import start_from_windows
 
-    if not args.scene.startswith("sdd/"):
-        raise ValueError(
-            f"--from-data needs an SDD video scene (--scene sdd/<video>, e.g. sdd/coupa_0), "
-            f"got {args.scene!r}"
-        )
-    video = args.scene.removeprefix("sdd/")
-    if (raw_dir(args.data) / f"{video}.txt").is_file():
-        table = load_raw_table(video, args.data)  # its pedestrians are taken below
-    else:
-        table = load_trajnet_table(video, args.data)  # pedestrians only
+    table = scene_table(args.scene, args.data)
     step = busiest_time(table) if args.from_data == "busiest" else args.from_data
     histories, tracks = observed_crowd(table, step)
     history = torch.as_tensor(histories, dtype=torch.float32)
-    sampler = GoalSampler.from_checkpoint("goals_sdd", [scene])
+    sampler_name = goal_sampler_name(args.scene)
+    sampler = GoalSampler.from_checkpoint(sampler_name, [scene])
     generator = torch.Generator().manual_seed(args.seed)
     index = torch.zeros(len(history), dtype=torch.int64)
     options = start_from_windows(sampler, history, index, generator)
-    start = {"video": table.video, "step": step, "frame": step * table.frame_step, "tracks": tracks}
+    start = {
+        "video": table.video,
+        "annotations": table.source,
+        "step": step,
+        "frame": int(table.frame[table.time == step][0]),
+        "goal_sampler": sampler_name,
+        "tracks": tracks,
+    }
     print(
         f"{table.video}: {len(tracks)} pedestrians observed over the 8 frames ending at step "
-        f"{step} (frame {start['frame']}); goals from goals_sdd"
+        f"{step} (frame {start['frame']}, {table.source} annotations); goals from {sampler_name}"
     )
     return options, start
 

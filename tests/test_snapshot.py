@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from nsp_env.datasets.neighbours import AgentTable
-from nsp_env.datasets.snapshot import busiest_time, observed_crowd
+from nsp_env.datasets.snapshot import busiest_time, observed_crowd, scene_table
 from nsp_env.datasets.windows import PEDESTRIAN, SDD_CLASSES
 
 
@@ -56,21 +56,44 @@ def test_observed_crowd_takes_tracks_seen_over_all_eight_frames() -> None:
 
 
 @pytest.mark.data
-def test_demo_starts_from_a_real_crowd(data_root: Path, tmp_path: Path) -> None:
-    command = [sys.executable, "-m", "nsp_env.cli", "demo", "--scene", "sdd/coupa_0"]
-    options = ["--from-data", "--steps", "5", "--no-video", "--data", str(data_root)]
-    result = subprocess.run(
-        [*command, *options, "--out", str(tmp_path)], capture_output=True, text=True, timeout=600
-    )
+@pytest.mark.parametrize(
+    "scene, sampler", [("sdd/coupa_0", "goals_sdd"), ("eth_ucy/zara2", "goals_eth_ucy_zara2")]
+)
+def test_demo_starts_from_a_real_crowd(
+    data_root: Path, tmp_path: Path, scene: str, sampler: str
+) -> None:
+    command = [sys.executable, "-m", "nsp_env.cli", "demo", "--scene", scene, "--from-data"]
+    options = ["--steps", "5", "--no-video", "--data", str(data_root), "--out", str(tmp_path)]
+    result = subprocess.run([*command, *options], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     start = summary["start"]
-    assert start["video"] == "coupa_0" and summary["agents"] == len(start["tracks"]) >= 5
+    assert start["goal_sampler"] == sampler
+    assert summary["agents"] == len(start["tracks"]) >= 5
+
+
+@pytest.mark.data
+def test_scene_table_is_in_map_pixels(data_root: Path) -> None:
+    """The zara2 crowd of the Social-GAN file lies on the zara2 map (through the homography)."""
+    from nsp_env.scenes import load_scene
+
+    table = scene_table("eth_ucy/zara2", data_root)
+    assert table.units == "px" and table.source == "sgan"
+    scene = load_scene("eth_ucy/zara2", root=data_root)
+    height, width = scene.labels.shape
+    inside = (table.xy >= 0).all(1) & (table.xy[:, 0] < width) & (table.xy[:, 1] < height)
+    assert inside.mean() > 0.99
+    assert scene.is_walkable(table.xy[inside]).mean() > 0.95
+    with pytest.raises(ValueError, match="no annotated crowd for scene 'plaza'"):
+        scene_table("plaza", data_root)
+
+
+def test_demo_from_data_refuses_a_scene_without_annotations() -> None:
     refused = subprocess.run(
         [sys.executable, "-m", "nsp_env.cli", "demo", "--scene", "plaza", "--from-data"],
         capture_output=True,
         text=True,
         timeout=600,
     )
-    assert refused.returncode == 2 and "needs an SDD video scene" in refused.stderr
+    assert refused.returncode == 2 and "no annotated crowd for scene 'plaza'" in refused.stderr
     assert "Traceback" not in refused.stderr
