@@ -178,18 +178,30 @@ def nsp_windows(data_root: Path):
     return windows
 
 
-def _window_sim(window, policy: NSPPolicy, data_root: Path) -> CrowdSimulator:
-    scene = load_scene(f"sdd/{window.scene_names[0]}", root=data_root)
-    config = CrowdConfig(
+def _window_config(window) -> CrowdConfig:
+    return CrowdConfig(
         n_agents=window.num_agents,
         walls="none",  # only the paper's physics acts
         contact_mode="sense",
         max_desired_speed_mps=None,
         goal_radius_m=1e-6,  # nobody leaves the scene on arrival
     )
+
+
+def _window_sim(window, policy: NSPPolicy, data_root: Path) -> CrowdSimulator:
+    scene = load_scene(f"sdd/{window.scene_names[0]}", root=data_root)
     return CrowdSimulator(
-        scene, config, background_policy=policy, force_config=policy.force_config()
+        scene, _window_config(window), background_policy=policy, force_config=policy.force_config()
     )
+
+
+def _twelve_steps(sim: CrowdSimulator) -> torch.Tensor:
+    """``[A, 12, 2]`` positions of environment 0 over the next 12 steps (one NSP window)."""
+    frames = []
+    for _ in range(12):
+        sim.step()
+        frames.append(sim.state.position[0])
+    return torch.stack(frames, 1)
 
 
 def _start(sim: CrowdSimulator, window) -> None:
@@ -224,13 +236,10 @@ def test_nsp_policy_reproduces_nsp_one_step_prediction(
         if n == 0:  # and the whole deterministic 12-step rollout (receding window not yet due)
             policy.stochastic = False
             _start(sim, window)
-            frames = []
-            for _ in range(12):
-                sim.step()
-                frames.append(sim.state.position[0])
+            frames = _twelve_steps(sim)
             with torch.no_grad():
                 expected = rollout_windows(model, window, fields=fields)
-            torch.testing.assert_close(torch.stack(frames, 1), expected, atol=1e-2, rtol=0)
+            torch.testing.assert_close(frames, expected, atol=1e-2, rtol=0)
     assert pairs > 0 and env_force > 0  # the comparison exercised F_col and F_env
 
 
@@ -245,20 +254,17 @@ def test_env_nsp_crowd_warmed_on_histories_reproduces_the_window_rollout(
     model, _ = nsp
     window = nsp_windows[0]
     scene = load_scene(f"sdd/{window.scene_names[0]}", root=data_root)
-    config = dataclasses.replace(
-        _window_sim(window, NSPPolicy(model), data_root).config, contact_mode="sense"
-    )
     sim = CrowdSimulator(
-        scene, config, crowd_model=NSPCrowdModel(model), force_config=model.config.force_config()
+        scene,
+        _window_config(window),
+        crowd_model=NSPCrowdModel(model),
+        force_config=model.config.force_config(),
     )
     _start(sim, window)
-    frames = []
-    for _ in range(12):
-        sim.step()
-        frames.append(sim.state.position[0])
+    frames = _twelve_steps(sim)
     with torch.no_grad():
         expected = rollout_windows(model, window, fields={0: sim.field})
-    torch.testing.assert_close(torch.stack(frames, 1), expected, atol=1e-2, rtol=0)
+    torch.testing.assert_close(frames, expected, atol=1e-2, rtol=0)
     # The default straight-line warm-up from the same start state gives another first step.
     last, previous = window.positions[:, 7], window.positions[:, 6]
     state = sim.reset(
