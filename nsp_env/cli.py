@@ -325,6 +325,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "(default: each scene's own pixels; docs/goals.md measures 0.0225 on ETH/UCY)",
     )
     p.add_argument(
+        "--goal-recon-sigma-px",
+        type=_positive_float,
+        default=None,
+        metavar="S",
+        help="--stage goals, cvae: sigma of the Gaussian likelihood of the goal, px (default 10, "
+        "chosen on the SDD validation videos; it weighs reconstruction against the KL)",
+    )
+    p.add_argument(
         "--kl-weight",
         type=float,
         default=1.0,
@@ -386,6 +394,7 @@ def _run_train(args: argparse.Namespace) -> int:
         kl_weight=args.kl_weight,
         refit=args.refit,
         goal_frame_m_per_px=args.goal_frame_m_per_px,
+        goal_recon_sigma_px=args.goal_recon_sigma_px,
     )
     return 0
 

@@ -168,6 +168,8 @@ def test_evaluate_sampler_goals_refused_for_trajnet() -> None:
         (["--dataset", "sdd", "--fold", "zara1"], "--fold is for eth_ucy"),
         (["--stage", "goals", "--goal-model", "unet", "--goal-frame-m-per-px", "0.02"], "cvae"),
         (["--stage", "goals", "--goal-frame-m-per-px", "0"], "positive finite number"),
+        (["--stage", "goal", "--goal-recon-sigma-px", "20"], "--goal-recon-sigma-px is an option"),
+        (["--stage", "goals", "--goal-recon-sigma-px", "-1"], "positive finite number"),
     ],
 )
 def test_train_refuses_inconsistent_options(tmp_path: Path, args, message: str) -> None:

@@ -812,3 +812,13 @@ def test_sampling_in_blocks_changes_no_goal(monkeypatch) -> None:
     monkeypatch.setattr(endpoint_cvae, "DECODE_ROWS", 64)  # one pedestrian per block
     monkeypatch.setattr(condense, "KMEANS_ENTRIES", 2 * 64 * 8)  # two per block
     torch.testing.assert_close(sample(), whole, atol=1e-4, rtol=0)
+
+
+def test_goal_model_config_options() -> None:
+    from nsp_env.goals.training import goal_model_config
+
+    assert goal_model_config("cvae").recon_sigma_px == 10.0
+    config = goal_model_config("cvae", recon_sigma_px=20.0)
+    assert config.recon_sigma_px == 20.0 and config.frame_m_per_px is None
+    with pytest.raises(ValueError, match="options of the endpoint CVAE"):
+        goal_model_config("unet", recon_sigma_px=20.0)

@@ -66,16 +66,20 @@ GOAL_TRAIN_DEFAULTS = {
 
 
 def goal_model_config(
-    name: str, frame_m_per_px: float | None = None
+    name: str, frame_m_per_px: float | None = None, recon_sigma_px: float | None = None
 ) -> EndpointCVAEConfig | GoalUNetConfig:
     """The default config of a goal model by its CLI name ("cvae" or "unet"); the CVAE in a
     common metric frame of ``frame_m_per_px`` metres per model pixel when given (an experiment
-    that did not help on ETH/UCY, docs/goals.md), else in scene pixels."""
+    that did not help on ETH/UCY, docs/goals.md), else in scene pixels, with the likelihood's
+    sigma ``recon_sigma_px`` when given."""
     if name == "cvae":
-        return EndpointCVAEConfig(frame_m_per_px=frame_m_per_px)
+        config = EndpointCVAEConfig(frame_m_per_px=frame_m_per_px)
+        if recon_sigma_px is not None:
+            config = dataclasses.replace(config, recon_sigma_px=recon_sigma_px)
+        return config
     if name == "unet":
-        if frame_m_per_px is not None:
-            raise ValueError("the U-Net works in scene pixels (no frame_m_per_px)")
+        if frame_m_per_px is not None or recon_sigma_px is not None:
+            raise ValueError("frame_m_per_px and recon_sigma_px are options of the endpoint CVAE")
         return GoalUNetConfig()
     raise ValueError(f"unknown goal model {name!r}; choose cvae or unet")
 

@@ -74,6 +74,7 @@ def run_training(
     command: str = "nsp-env train",
     refit: bool = False,
     goal_frame_m_per_px: float | None = None,
+    goal_recon_sigma_px: float | None = None,
 ) -> None:
     """Train the requested stage(s) of NSP-SFM into ``out``: on the NSP SDD windows, or on one
     ETH/UCY leave-one-out ``fold`` with the spec 9.6 hyperparameters of that fold.
@@ -87,11 +88,15 @@ def run_training(
             "--refit trains one stage (--stage goal or collision) for a fixed --epochs, the "
             "epoch count chosen on a run that held the validation videos out"
         )
-    if goal_frame_m_per_px is not None and (stage != "goals" or goal_model != "cvae"):
-        raise ValueError(
-            "--goal-frame-m-per-px is an option of the endpoint CVAE goal sampler "
-            "(--stage goals --goal-model cvae)"
-        )
+    for name, value in (
+        ("--goal-frame-m-per-px", goal_frame_m_per_px),
+        ("--goal-recon-sigma-px", goal_recon_sigma_px),
+    ):
+        if value is not None and (stage != "goals" or goal_model != "cvae"):
+            raise ValueError(
+                f"{name} is an option of the endpoint CVAE goal sampler "
+                "(--stage goals --goal-model cvae)"
+            )
     data = load_training_data(dataset, fold, root)
     out.mkdir(parents=True, exist_ok=True)
     if limit_agents is not None:
@@ -140,6 +145,7 @@ def run_training(
             resume,
             goal_model,
             goal_frame_m_per_px,
+            goal_recon_sigma_px,
         )
         return
     atomic_write_text(out / "run.json", json.dumps(run_info, indent=2))
@@ -226,6 +232,7 @@ def _train_goal_sampler(
     resume: bool,
     goal_model: str = "cvae",
     frame_m_per_px: float | None = None,
+    recon_sigma_px: float | None = None,
 ) -> None:
     """``--stage goals``: the endpoint CVAE into ``out/goals`` or the U-Net into
     ``out/goals_unet`` (each with its own run.json)."""
@@ -263,7 +270,7 @@ def _train_goal_sampler(
         scenes_of(train, prefix, root),
         scenes_of(val, prefix, root),
         config,
-        goal_model_config(goal_model, frame_m_per_px),
+        goal_model_config(goal_model, frame_m_per_px, recon_sigma_px),
         resume=resume,
         card={"data": describe_data(dataset, run_info.get("fold")), **run_info},
     )
