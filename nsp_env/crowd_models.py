@@ -14,6 +14,7 @@ r_env, ...) come from the checkpoint's own config.
 
 from __future__ import annotations
 
+from nsp_env.datasets.sgan import TEST_SCENE_FOLD
 from nsp_env.env.config import CrowdConfig
 from nsp_env.physics.config import ForceConfig, force_config_for
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
@@ -21,16 +22,9 @@ from nsp_env.scenes.scene import Scene
 
 CROWD_MODELS = ("sf25", "sf50", "nsp")
 
-#: ETH/UCY map -> the leave-one-out fold whose held-out test scene it shows.
-ETH_UCY_FOLD_OF_SCENE = {
-    "eth": "eth",
-    "hotel": "hotel",
-    "students001": "univ",
-    "students003": "univ",
-    "uni_examples": "univ",
-    "zara1": "zara1",
-    "zara2": "zara2",
-}
+#: ETH/UCY map -> the leave-one-out fold whose held-out test scene it shows (uni_examples, a
+#: univ training video, shares the univ fold).
+ETH_UCY_FOLD_OF_SCENE = {**TEST_SCENE_FOLD, "uni_examples": "univ"}
 
 
 def default_nsp_checkpoint(scene: Scene) -> str:

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.env.simulator import CrowdSimulator, expand_histories
 from nsp_env.models.crowd_model import straight_history
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, FixedParameters, ParameterSource
 from nsp_env.physics.step import compute_forces
@@ -194,21 +194,6 @@ class HistoryBuffer:
         self.step = sim.step_count
 
 
-def expand_histories(histories: Tensor | np.ndarray, n_envs: int, n_agents: int) -> Tensor:
-    """``[B, N, L, 2]`` float32 from ``[B, N, L, 2]``, ``[N, L, 2]`` (shared) or ``[B N, L, 2]``."""
-    h = torch.as_tensor(np.asarray(histories), dtype=torch.float32)
-    if h.ndim == 3 and h.shape[0] == n_agents:
-        h = h.expand(n_envs, *h.shape).clone()
-    elif h.ndim == 3 and h.shape[0] == n_envs * n_agents:
-        h = h.reshape(n_envs, n_agents, *h.shape[1:])
-    if h.ndim != 4 or h.shape[:2] != (n_envs, n_agents) or h.shape[-1] != 2:
-        raise ValueError(
-            f"histories must be [B, N, L, 2] = [{n_envs}, {n_agents}, L, 2] (or [N, L, 2]), "
-            f"got {list(h.shape)}"
-        )
-    return h
-
-
 def reset_from_histories(
     sim: CrowdSimulator,
     histories: Tensor | np.ndarray,
@@ -226,7 +211,7 @@ def reset_from_histories(
     goal at that speed) and a warm start of ``policies`` that drive agents outside the
     simulator (those without ``warm_start`` are reset again). Returns the new state.
     """
-    h = expand_histories(histories, sim.n_envs, sim.n_agents).to(sim.device)
+    h = expand_histories(histories, sim.n_envs, sim.n_agents, sim.device)
     state = sim.reset(seed=seed, goals_px=goals_px, histories_px=h)
     if time_left is not None:
         left = torch.as_tensor(time_left, dtype=state.time_left.dtype, device=sim.device)

@@ -44,6 +44,15 @@ SGAN_SCENES: dict[str, str] = {
     "crowds_zara02": "zara2",
     "crowds_zara03": "zara3",
 }
+#: Test scenes of each leave-one-out fold (the Social-GAN split) -> the fold.
+TEST_SCENE_FOLD: dict[str, str] = {
+    "eth": "eth",
+    "hotel": "hotel",
+    "students001": "univ",
+    "students003": "univ",
+    "zara1": "zara1",
+    "zara2": "zara2",
+}
 #: Scenes whose homography works on (row, col) instead of (x, y) (data README).
 SWAPPED_SCENES = frozenset({"eth", "hotel"})
 

@@ -13,17 +13,8 @@ import os
 import numpy as np
 
 from nsp_env.datasets.neighbours import AgentTable
+from nsp_env.datasets.sgan import TEST_SCENE_FOLD
 from nsp_env.datasets.windows import PEDESTRIAN
-
-#: ETH/UCY scenes whose crowd is read from a Social-GAN test file, and the fold that holds it.
-ETH_UCY_FOLDS = {
-    "eth": "eth",
-    "hotel": "hotel",
-    "zara1": "zara1",
-    "zara2": "zara2",
-    "students001": "univ",
-    "students003": "univ",
-}
 
 
 def scene_table(scene_name: str, root: str | os.PathLike | None = None) -> AgentTable:
@@ -41,16 +32,16 @@ def scene_table(scene_name: str, root: str | os.PathLike | None = None) -> Agent
         if (raw_dir(root) / f"{name}.txt").is_file():
             return load_raw_table(name, root)
         return load_trajnet_table(name, root)
-    if dataset == "eth_ucy" and name in ETH_UCY_FOLDS:
+    if dataset == "eth_ucy" and name in TEST_SCENE_FOLD:
         files = [
-            f for f in sgan_files(root, ETH_UCY_FOLDS[name], "test") if sgan_scene(f.stem) == name
+            f for f in sgan_files(root, TEST_SCENE_FOLD[name], "test") if sgan_scene(f.stem) == name
         ]
         table = read_sgan_file(files[0])
         xy = np.asarray(load_homography(name, root).world_to_pixel(table.xy), dtype=np.float64)
         return dataclasses.replace(table, xy=xy, units="px")
     raise ValueError(
         f"no annotated crowd for scene {scene_name!r}: use sdd/<video> or eth_ucy/<scene> with "
-        f"a scene in {', '.join(ETH_UCY_FOLDS)}"
+        f"a scene in {', '.join(TEST_SCENE_FOLD)}"
     )
 
 
@@ -58,9 +49,14 @@ def goal_sampler_name(scene_name: str) -> str:
     """The shipped goal sampler for pedestrians of ``scene_name``: ``goals_sdd`` on SDD, the
     sampler of the leave-one-out fold that held the scene out on ETH/UCY."""
     dataset, _, name = scene_name.partition("/")
-    if dataset == "eth_ucy":
-        return f"goals_eth_ucy_{ETH_UCY_FOLDS[name]}"
-    return "goals_sdd"
+    if dataset != "eth_ucy":
+        return "goals_sdd"
+    if name not in TEST_SCENE_FOLD:
+        raise ValueError(
+            f"no goal sampler holds out ETH/UCY scene {name!r}; "
+            f"scenes: {', '.join(TEST_SCENE_FOLD)}"
+        )
+    return f"goals_eth_ucy_{TEST_SCENE_FOLD[name]}"
 
 
 def _window_ends(table: AgentTable, obs_len: int, classes: tuple[int, ...]) -> np.ndarray:

@@ -76,6 +76,27 @@ class StepOutcome:
     physics: StepResult
 
 
+def expand_histories(
+    histories: Tensor | np.ndarray,
+    n_envs: int,
+    n_agents: int,
+    device: torch.device | str | None = None,
+) -> Tensor:
+    """``[B, N, L, 2]`` float32 observed positions from ``[B, N, L, 2]``, ``[N, L, 2]`` (shared
+    by every environment) or ``[B N, L, 2]``."""
+    h = torch.as_tensor(np.asarray(histories), dtype=torch.float32, device=device)
+    if h.ndim == 3 and h.shape[0] == n_agents:
+        h = h.expand(n_envs, *h.shape).clone()
+    elif h.ndim == 3 and h.shape[0] == n_envs * n_agents:
+        h = h.reshape(n_envs, n_agents, *h.shape[1:])
+    if h.ndim != 4 or h.shape[:2] != (n_envs, n_agents) or h.shape[-1] != 2:
+        raise ValueError(
+            f"histories_px must have shape [N, L, 2] = [{n_agents}, L, 2] or [B, N, L, 2] = "
+            f"[{n_envs}, {n_agents}, L, 2], got {list(h.shape)}"
+        )
+    return h
+
+
 class CrowdSimulator:
     """B copies of a scene, N pedestrian slots each, under NSP-SFM forces.
 
@@ -338,14 +359,11 @@ class CrowdSimulator:
     def _given_histories(self, value: Tensor | np.ndarray | None) -> Tensor | None:
         if value is None:
             return None
-        h = torch.as_tensor(np.asarray(value), dtype=torch.float32, device=self.device)
-        b, n = self.n_envs, self.n_agents
-        if h.ndim == 3 and h.shape[0] == n:
-            h = h.expand(b, *h.shape).clone()
-        if h.ndim != 4 or h.shape[:2] != (b, n) or h.shape[-1] != 2 or h.shape[2] < 2:
+        h = expand_histories(value, self.n_envs, self.n_agents, self.device)
+        if h.shape[2] < 2:
             raise ValueError(
-                f"histories_px must have shape [N, L, 2] = [{n}, L, 2] or [B, N, L, 2] = "
-                f"[{b}, {n}, L, 2] with L >= 2 observed frames, got {list(h.shape)}"
+                f"histories_px must have shape [N, L, 2] or [B, N, L, 2] with L >= 2 observed "
+                f"frames (for a velocity), got {list(h.shape)}"
             )
         if not torch.isfinite(h).all():
             raise ValueError("histories_px contains NaN or infinite values")

@@ -20,7 +20,13 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor
 
-from nsp_env.datasets.sgan import SGAN_FOLDS, load_homography, load_sgan, sgan_to_pixels
+from nsp_env.datasets.sgan import (
+    SGAN_FOLDS,
+    TEST_SCENE_FOLD,
+    load_homography,
+    load_sgan,
+    sgan_to_pixels,
+)
 from nsp_env.datasets.windows import WindowBatch
 from nsp_env.evaluation.scoring import Collision, Row, Scoring, evaluate_methods, format_table
 from nsp_env.models.config import NSPConfig
@@ -29,15 +35,6 @@ from nsp_env.models.networks import NSPModel
 
 #: The paper's radius on ETH/UCY is r = 0.2 m: a pair collides below 2r = 0.4 m (spec 8).
 ETH_UCY_TWO_R_M = 0.4
-#: Test scenes of each fold (Social-GAN split) -> fold.
-TEST_SCENE_FOLD = {
-    "eth": "eth",
-    "hotel": "hotel",
-    "students001": "univ",
-    "students003": "univ",
-    "zara1": "zara1",
-    "zara2": "zara2",
-}
 FOLDS_AND_AVG = (*SGAN_FOLDS, "avg")
 
 #: Spec 9.1 (Tab. 1, best of 20, metres): ADE / FDE.
