@@ -834,7 +834,12 @@ def _add_grid_arguments(p: argparse.ArgumentParser) -> None:
 
 def _run_density(args: argparse.Namespace) -> int:
     from nsp_env.crowd_models import default_crowd_model
-    from nsp_env.experiments.density import format_density_table, run_density, summarise
+    from nsp_env.experiments.density import (
+        density_csv,
+        format_density_table,
+        run_density,
+        summarise,
+    )
     from nsp_env.experiments.plots import plot_density
 
     if args.scene:
@@ -864,9 +869,13 @@ def _run_density(args: argparse.Namespace) -> int:
     (args.out / "summary.json").write_text(json.dumps(rows, indent=2))
     table = format_density_table(rows)
     (args.out / "table.md").write_text(table + "\n")
+    (args.out / "results.csv").write_text(density_csv(rows))
     plot_density(rows, args.out / "collision_rate_vs_agents.png")
     print(table)
-    print(f"results: {args.out}")
+    print(
+        f"results: {args.out} (table.md, results.csv, collision_rate_vs_agents.png, "
+        "summary.json, cells.json, cells/, manifest.json)"
+    )
     return 0
 
 

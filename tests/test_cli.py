@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -204,3 +205,9 @@ def test_density_smoke(tmp_path: Path) -> None:
     cells = json.loads((tmp_path / "cells.json").read_text())
     assert len(cells) == 4 and all(len(c["rates_percent"]) == 3 for c in cells)
     assert (tmp_path / "collision_rate_vs_agents.png").stat().st_size > 1000
+    csv_rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert [(r["scene"], r["agents"], r["model"]) for r in csv_rows] == [
+        ("corridor", "10", "sf25"),
+        ("corridor", "20", "sf25"),
+    ]
+    assert float(csv_rows[1]["small_disc_radius_px"]) > 0

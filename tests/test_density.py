@@ -50,25 +50,46 @@ def test_protocol_defaults_follow_the_paper() -> None:
     assert p.interval_frames == 20 and p.scored_frames == 12
 
 
-def test_overlapping_pairs_matches_the_ledger_predicate() -> None:
+def test_window_collision_pairs_is_the_ledger_predicate() -> None:
     import torch
 
-    from nsp_env.experiments.density import overlapping_pairs
+    from nsp_env.metrics import window_collision_pairs
+
+    def count(p, alive=None):
+        return int(window_collision_pairs(p, alive, 2.0).sum())
 
     # Radius 1: pair (0, 1) at distance 1.5 overlaps; (1, 2) touches (distance 2) only.
     p = torch.tensor([[[0.0, 0.0], [1.5, 0.0], [3.5, 0.0], [10.0, 0.0]]])
-    assert overlapping_pairs(p, 1.0) == 1
+    assert count(p) == 1
     moved = p.clone()
     moved[0, 3] = torch.tensor([3.6, 0.0])  # (2, 3) overlap in a second frame
-    assert overlapping_pairs(torch.cat([p, moved]), 1.0) == 2
+    assert count(torch.cat([p, moved])) == 2
     alive = torch.tensor([[True, True, True, True], [True, True, True, False]])
-    assert overlapping_pairs(torch.cat([p, moved]), 1.0, alive) == 1
+    assert count(torch.cat([p, moved]), alive) == 1
+
+
+def test_small_discs_at_full_scale_reproduce_the_pymunk_ledger() -> None:
+    """The positional score at discs r counts exactly the pairs of the pymunk contact ledger
+    (same frames, same agents), so the small-disc score differs from it only by the radius."""
+    full = DensityProtocol(small_disc_scale=1.0)
+    for model, n in (("sf25", 60), ("cv", 40)):
+        cell = run_density_cell("plaza", n, model, seed=3, protocol=full)
+        assert sum(cell["colliding_pairs"]) > 0  # the check would be empty otherwise
+        assert cell["small_disc"]["colliding_pairs"] == cell["colliding_pairs"]
+        assert cell["small_disc"]["rates_percent"] == pytest.approx(cell["rates_percent"])
+    half = run_density_cell("plaza", 60, "sf25", seed=3)
+    assert half["small_disc"]["scale"] == 0.5
+    assert half["small_disc"]["colliding_pairs"] <= half["colliding_pairs"]
+    assert "small_disc" not in run_density_cell(
+        "plaza", 10, "sf25", 3, DensityProtocol(small_disc_scale=0.0)
+    )
 
 
 def test_open_loop_cell_scores_predicted_frames() -> None:
     import torch
 
-    from nsp_env.experiments.density import overlapping_pairs, simulated_frames
+    from nsp_env.experiments.density import simulated_frames
+    from nsp_env.metrics import window_collision_pairs
 
     protocol = DensityProtocol(intervals_s=(0.0, 1.6))
     a = run_density_cell("corridor", 20, "cv", seed=4, protocol=protocol, mode="open", crowd="sf25")
@@ -80,7 +101,7 @@ def test_open_loop_cell_scores_predicted_frames() -> None:
     who = run["alive"][7]
     last, step = run["positions"][7, who], run["positions"][7, who] - run["positions"][6, who]
     future = last[None] + step[None] * torch.arange(1, 13).view(-1, 1, 1)
-    m = overlapping_pairs(future, run["radius_px"])
+    m = int(window_collision_pairs(future, None, 2 * run["radius_px"]).sum())
     n = int(who.sum())
     assert a["colliding_pairs"][0] == m and a["agents_scored"][0] == n
     assert a["rates_percent"][0] == pytest.approx(100.0 * m / (n * (n - 1) / 2))

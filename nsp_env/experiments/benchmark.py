@@ -42,7 +42,6 @@ from nsp_env.experiments.density import (
     DensityProtocol,
     _density_simulator,
     open_loop_futures,
-    overlapping_pairs,
     run_open_loop_cell,
 )
 from nsp_env.experiments.drivers import (
@@ -52,7 +51,7 @@ from nsp_env.experiments.drivers import (
     open_loop_predict,
     predictor_policy,
 )
-from nsp_env.metrics import collision_rate
+from nsp_env.metrics import collision_rate, window_collision_pairs
 
 MODES = ("closed", "open", "data-closed", "data-open")
 PREDICTOR_NAMES = ("cv", "lstm")
@@ -183,7 +182,7 @@ def closed_loop_metrics(
         s = int(round(start_s / dt)) + protocol.interval_frames - protocol.scored_frames
         # The rollout stops once everyone has left; the missing frames hold nobody.
         frames = slice(min(s, pos.shape[0]), min(s + protocol.scored_frames, pos.shape[0]))
-        m = overlapping_pairs(pos[frames], sim.radius_px, present[frames])
+        m = int(window_collision_pairs(pos[frames], present[frames], 2 * sim.radius_px).sum())
         scored = int(present[frames].any(0).sum())
         intervals.append(100.0 * float(collision_rate(m, scored)))
     ratios = []

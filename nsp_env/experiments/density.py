@@ -25,6 +25,10 @@ Two modes (``mode``):
   frames are scored with the same predicate (discs overlap, d^2 < (2r)^2 in float64) and
   R_col = M / (N (N - 1) / 2), N = agents predicted.
 
+Every rate is also scored with discs of half the radius (``small_disc``): the paper's main text
+gives r = 15 px on SDD, but the supplement, where this experiment is, draws 7.5 px discs (spec 7
+#24, spec 8 asks for both).
+
 Cells run through `nsp_env.experiments.sweep` (worker processes or Ray, cached per cell).
 """
 
@@ -42,7 +46,7 @@ from nsp_env.crowd_models import make_crowd_model
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.simulator import CrowdSimulator
 from nsp_env.experiments.drivers import build_driver, is_force_model, open_loop_predict
-from nsp_env.metrics import collision_rate
+from nsp_env.metrics import collision_rate, window_collision_pairs
 from nsp_env.physics.contacts import ContactLedger
 from nsp_env.scenes import Scene, boundary_band, load_scene
 
@@ -56,6 +60,8 @@ PAPER_NSP = {
     ("eth_ucy/zara2", 32): (0.2, 0.2, 0.0, 0.1),
 }
 
+PAPER_COLUMNS = ("1", "2", "3", "avg")
+
 
 @dataclasses.dataclass(frozen=True)
 class DensityProtocol:
@@ -67,6 +73,9 @@ class DensityProtocol:
         interval_frames: frames per interval at 2.5 fps (8 observed + 12 scored).
         scored_frames: the last frames of each interval that are scored.
         band_m: start and goal region: walkable cells within this distance of the border, m.
+        small_disc_scale: the rates are also scored with discs of this fraction of the agent
+            radius r (0.5: the 7.5 px discs the supplement draws for SDD, against r = 15 px in
+            its main text, spec 7 #24); 0 skips this second score.
     """
 
     duration_s: float = 30.0
@@ -74,6 +83,7 @@ class DensityProtocol:
     interval_frames: int = 20
     scored_frames: int = 12
     band_m: float = 4.0
+    small_disc_scale: float = 0.5
 
 
 @functools.lru_cache(maxsize=8)
@@ -135,16 +145,25 @@ def run_density_cell(
     ]
     ledgers = [ContactLedger(1, n_agents) for _ in scored]
     present = [torch.zeros(n_agents, dtype=torch.bool) for _ in scored]
+    frames_px: list[list[torch.Tensor]] = [[] for _ in scored]  # for the small-disc score
+    frames_present: list[list[torch.Tensor]] = [[] for _ in scored]
     sim.reset(seed=seed)
     for frame in range(1, steps + 1):
         outcome = sim.step()
         for k, frames in enumerate(scored):
             if frame in frames:
                 ledgers[k].record(outcome.contacts)
-                present[k] |= sim.state.alive[0] | outcome.arrived[0]
+                # An agent that arrives in this step is still scored at its arrival point.
+                here = sim.state.alive[0] | outcome.arrived[0]
+                present[k] |= here
+                frames_px[k].append(sim.state.position[0].clone())
+                frames_present[k].append(here)
     rates = []
     for ledger, alive in zip(ledgers, present, strict=True):
         rates.append(100.0 * float(ledger.collision_rate(int(alive.sum()))[0]))
+    intervals = [
+        (torch.stack(p), torch.stack(a)) for p, a in zip(frames_px, frames_present, strict=True)
+    ]
     return {
         "scene": scene_name,
         "agents": n_agents,
@@ -155,7 +174,33 @@ def run_density_cell(
         "avg_percent": float(np.mean(rates)),
         "colliding_pairs": [int(ledger.pair_counts[0]) for ledger in ledgers],
         "agents_scored": [int(p.sum()) for p in present],
+        **small_disc_score(intervals, float(sim.radius_px), protocol.small_disc_scale),
         "wall_s": round(time.perf_counter() - started, 3),
+    }
+
+
+def small_disc_score(
+    intervals: list[tuple[torch.Tensor, torch.Tensor | None]], radius_px: float, scale: float
+) -> dict:
+    """The rates again with discs of ``scale`` r (`DensityProtocol.small_disc_scale`), from the
+    scored frames ``[T, N, 2]`` px and who is present ``[T, N]`` (None: everyone) of each
+    interval; {} when ``scale`` is 0."""
+    if scale <= 0:
+        return {}
+    rates, pairs = [], []
+    for positions, present in intervals:
+        scored = positions.shape[1] if present is None else int(present.any(0).sum())
+        count = int(window_collision_pairs(positions, present, 2.0 * scale * radius_px).sum())
+        pairs.append(count)
+        rates.append(100.0 * float(collision_rate(count, scored)))
+    return {
+        "small_disc": {
+            "scale": scale,
+            "radius_px": scale * radius_px,
+            "rates_percent": rates,
+            "avg_percent": float(np.mean(rates)),
+            "colliding_pairs": pairs,
+        }
     }
 
 
@@ -190,24 +235,6 @@ def simulated_frames(
         "radius_px": float(sim.radius_px),
         "dt": sim.config.dt,
     }
-
-
-def overlapping_pairs(
-    positions: torch.Tensor, radius_px: float, alive: torch.Tensor | None = None
-) -> int:
-    """Distinct pairs whose discs overlap at any frame of ``positions`` ``[T, N, 2]`` px (both
-    alive, ``alive`` ``[T, N]``, when given): the contact ledger's predicate,
-    d^2 < (r_i + r_j)^2 in float64 (touching is not contact)."""
-    p = positions.to(torch.float64)
-    n = p.shape[1]
-    if n < 2:
-        return 0
-    d2 = ((p[:, :, None, :] - p[:, None, :, :]) ** 2).sum(-1)  # [T, N, N]
-    close = d2 < (2.0 * radius_px) ** 2
-    if alive is not None:
-        close &= alive[:, :, None] & alive[:, None, :]
-    hit = close.any(0)
-    return int(torch.triu(hit, diagonal=1).sum())
 
 
 def open_loop_futures(
@@ -283,7 +310,8 @@ def run_open_loop_cell(
     rates, pairs, scored = [], [], []
     for _, future in intervals:
         m = future.shape[0]
-        count = overlapping_pairs(future.transpose(0, 1), run["radius_px"]) if m else 0
+        hits = window_collision_pairs(future.transpose(0, 1), None, 2 * run["radius_px"])
+        count = int(hits.sum())
         pairs.append(count)
         scored.append(m)
         rates.append(100.0 * float(collision_rate(count, m)))
@@ -298,6 +326,11 @@ def run_open_loop_cell(
         "avg_percent": float(np.mean(rates)),
         "colliding_pairs": pairs,
         "agents_scored": scored,
+        **small_disc_score(
+            [(future.transpose(0, 1), None) for _, future in intervals],
+            run["radius_px"],
+            protocol.small_disc_scale,
+        ),
         "wall_s": round(time.perf_counter() - started, 3),
     }
 
@@ -385,7 +418,8 @@ def run_density(
 
 
 def summarise(results: list[dict]) -> list[dict]:
-    """Mean and standard deviation over seeds per (scene, N, model)."""
+    """Mean and standard deviation over seeds per (scene, N, model, mode): rates % per interval
+    and their average, colliding pairs per interval, and the same at the small discs."""
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         key = (r["scene"], r["agents"], r["model"], r.get("mode", "closed"))
@@ -393,42 +427,103 @@ def summarise(results: list[dict]) -> list[dict]:
     rows = []
     for (scene, n, model, mode), rs in groups.items():
         rates = np.array([r["rates_percent"] + [r["avg_percent"]] for r in rs])
-        rows.append(
-            {
-                "scene": scene,
-                "agents": n,
-                "model": model,
-                "mode": mode,
-                "crowd": rs[0].get("crowd") if mode == "open" else None,
-                "seeds": len(rs),
-                "mean_percent": rates.mean(0).tolist(),
-                "std_percent": rates.std(0).tolist(),
-                "paper_nsp_percent": PAPER_NSP.get((scene, n)),
+        row = {
+            "scene": scene,
+            "agents": n,
+            "model": model,
+            "mode": mode,
+            "crowd": rs[0].get("crowd") if mode == "open" else None,
+            "seeds": len(rs),
+            "mean_percent": rates.mean(0).tolist(),
+            "std_percent": rates.std(0).tolist(),
+            "paper_nsp_percent": PAPER_NSP.get((scene, n)),
+        }
+        if all("colliding_pairs" in r for r in rs):
+            pairs = np.array([r["colliding_pairs"] for r in rs], dtype=np.float64)
+            pairs = np.concatenate([pairs, pairs.mean(1, keepdims=True)], 1)  # + the average
+            row["mean_colliding_pairs"] = pairs.mean(0).tolist()
+            row["std_colliding_pairs"] = pairs.std(0).tolist()
+        if all("small_disc" in r for r in rs):
+            small = np.array(
+                [r["small_disc"]["rates_percent"] + [r["small_disc"]["avg_percent"]] for r in rs]
+            )
+            row["small_disc"] = {
+                "scale": rs[0]["small_disc"]["scale"],
+                "radius_px": rs[0]["small_disc"]["radius_px"],
+                "mean_percent": small.mean(0).tolist(),
+                "std_percent": small.std(0).tolist(),
             }
-        )
+        rows.append(row)
     return rows
 
 
+def _mode_label(row: dict) -> str:
+    mode = row.get("mode", "closed")
+    return f"open ({row['crowd']} crowd)" if mode == "open" and row.get("crowd") else mode
+
+
 def format_density_table(rows: list[dict]) -> str:
-    """The paper's layout: intervals (1), (2), (3), avg, with the paper's NSP numbers beside.
+    """The paper's layout: intervals (1), (2), (3), avg, with the paper's NSP numbers beside,
+    then the average at the small discs (`DensityProtocol.small_disc_scale` r) when scored.
 
     ``mode``: closed (the policy drives the crowd) or open (the predictor is fed 8 frames of the
     simulated crowd and its 12 predicted frames are scored)."""
+    scales = {r["small_disc"]["scale"] for r in rows if "small_disc" in r}
+    small = f" | avg % at discs {'/'.join(f'{v:g}' for v in sorted(scales))} r" if scales else ""
     lines = [
-        "| scene | N | model | mode | (1) % | (2) % | (3) % | avg % "
+        f"| scene | N | model | mode | (1) % | (2) % | (3) % | avg %{small} "
         "| paper NSP (1)/(2)/(3)/avg % |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- " * (10 if scales else 9) + "|",
     ]
     for r in rows:
         m, s = r["mean_percent"], r["std_percent"]
         cells = " | ".join(f"{a:.2f} +- {b:.2f}" for a, b in zip(m, s, strict=True))
+        if scales:
+            sd = r.get("small_disc")
+            cells += (
+                f" | {sd['mean_percent'][-1]:.2f} +- {sd['std_percent'][-1]:.2f}" if sd else " | -"
+            )
         paper = (
             "/".join(f"{v:g}" for v in r["paper_nsp_percent"]) if r["paper_nsp_percent"] else "-"
         )
-        mode = r.get("mode", "closed")
-        if mode == "open" and r.get("crowd"):
-            mode = f"open ({r['crowd']} crowd)"
         lines.append(
-            f"| {r['scene']} | {r['agents']} | {r['model']} | {mode} | {cells} | {paper} |"
+            f"| {r['scene']} | {r['agents']} | {r['model']} | {_mode_label(r)} | {cells} "
+            f"| {paper} |"
         )
     return "\n".join(lines)
+
+
+def density_csv(rows: list[dict]) -> str:
+    """CSV text of `summarise` rows: one line per (scene, N, model, mode), rates % (mean and std
+    over seeds) per interval and averaged, colliding pairs, the small-disc average and the
+    paper's NSP numbers (empty cells: not scored / not in the paper)."""
+    import csv
+    import io
+
+    intervals = len(rows[0]["mean_percent"]) - 1 if rows else 3
+    names = (*(str(k + 1) for k in range(intervals)), "avg")
+    keys = ["scene", "agents", "model", "mode", "crowd", "seeds"]
+    keys += [f"rate_{k}_percent" for k in names] + [f"rate_{k}_std" for k in names]
+    keys += [f"colliding_pairs_{k}" for k in names]
+    keys += ["small_disc_radius_px", "small_disc_rate_avg_percent", "small_disc_rate_avg_std"]
+    keys += [f"paper_nsp_{k}_percent" for k in PAPER_COLUMNS]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        line = {k: r.get(k) for k in keys[:6]}
+        for name, mean, std in zip(names, r["mean_percent"], r["std_percent"], strict=True):
+            line[f"rate_{name}_percent"], line[f"rate_{name}_std"] = mean, std
+        if r.get("mean_colliding_pairs"):
+            for name, pairs in zip(names, r["mean_colliding_pairs"], strict=True):
+                line[f"colliding_pairs_{name}"] = pairs
+        if "small_disc" in r:
+            sd = r["small_disc"]
+            line["small_disc_radius_px"] = sd["radius_px"]
+            line["small_disc_rate_avg_percent"] = sd["mean_percent"][-1]
+            line["small_disc_rate_avg_std"] = sd["std_percent"][-1]
+        if r["paper_nsp_percent"]:
+            for name, paper in zip(PAPER_COLUMNS, r["paper_nsp_percent"], strict=True):
+                line[f"paper_nsp_{name}_percent"] = paper
+        writer.writerow({k: "" if v is None else v for k, v in line.items()})
+    return buf.getvalue()

@@ -10,49 +10,82 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
+def _density_panels(rows: list[dict]) -> list[tuple[str, object, bool]]:
+    """(y label, row -> (mean, std) or None, draw the paper's NSP) for each panel row."""
+
+    def rate(r: dict):
+        return r["mean_percent"][-1], r["std_percent"][-1]
+
+    def small(r: dict):
+        sd = r.get("small_disc")
+        return (sd["mean_percent"][-1], sd["std_percent"][-1]) if sd else None
+
+    def pairs(r: dict):
+        if not r.get("mean_colliding_pairs"):
+            return None
+        return r["mean_colliding_pairs"][-1], r["std_colliding_pairs"][-1]
+
+    panels = [("collision rate, discs r (%)", rate, True)]
+    scales = sorted({r["small_disc"]["scale"] for r in rows if "small_disc" in r})
+    if scales:
+        label = "/".join(f"{v:g}" for v in scales)
+        panels.append((f"collision rate, discs {label} r (%)", small, True))
+    if any(r.get("mean_colliding_pairs") for r in rows):
+        panels.append(("colliding pairs per interval", pairs, False))
+    return panels
+
+
 def plot_density(rows: list[dict], path: Path) -> Path:
-    """Average collision rate (and its std over seeds) against N: one panel per scene, one
-    colour per model (the same in every panel), open-loop predictors dashed, the paper's NSP in
-    black."""
+    """Against N, one column per scene: the average collision rate of the three intervals (and
+    its std over seeds) with discs of radius r, the same with the small discs, and the number of
+    colliding pairs per interval. One colour per model (the same in every panel), open-loop
+    predictors dashed, the paper's NSP in black."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["scene"], r["model"], r.get("mode", "closed")), []).append(r)
     scenes = sorted({scene for scene, _, _ in groups})
     models = sorted({model for _, model, _ in groups})
     colour = {m: plt.get_cmap("tab10")(i % 10) for i, m in enumerate(models)}
+    panels = _density_panels(rows)
     fig, axes = plt.subplots(
-        1, len(scenes), figsize=(4.5 * len(scenes) + 1.5, 4), dpi=120, squeeze=False
+        len(panels),
+        len(scenes),
+        figsize=(4.5 * len(scenes) + 1.5, 3.4 * len(panels) + 0.6),
+        dpi=120,
+        squeeze=False,
     )
-    for ax, scene in zip(axes[0], scenes, strict=True):
-        paper = {}
-        for (s, model, mode), rs in sorted(groups.items()):
-            if s != scene:
-                continue
-            rs = sorted(rs, key=lambda r: r["agents"])
-            open_loop = mode == "open"
-            ax.errorbar(
-                [r["agents"] for r in rs],
-                [r["mean_percent"][3] for r in rs],
-                yerr=[r["std_percent"][3] for r in rs],
-                color=colour[model],
-                linestyle="--" if open_loop else "-",
-                marker="s" if open_loop else "o",
-                capsize=3,
-                label=model + (" (open loop)" if open_loop else ""),
-            )
-            paper.update(
-                (r["agents"], r["paper_nsp_percent"][3]) for r in rs if r["paper_nsp_percent"]
-            )
-        if paper:
-            n = sorted(paper)
-            ax.plot(n, [paper[k] for k in n], "k:", marker="x", label="paper NSP")
-        ax.set_title(scene)
-        ax.set_xlabel("number of agents N")
-        ax.set_ylim(bottom=0)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    axes[0][0].set_ylabel("collision rate, avg of 3 intervals (%)")
-    fig.suptitle("Density generalisation (paper supplement A.1)")
+    for row_axes, (y_label, value, with_paper) in zip(axes, panels, strict=True):
+        for ax, scene in zip(row_axes, scenes, strict=True):
+            paper = {}
+            for (s, model, mode), rs in sorted(groups.items()):
+                points = [(r["agents"], value(r)) for r in sorted(rs, key=lambda r: r["agents"])]
+                points = [(n, v) for n, v in points if v is not None]
+                if s != scene or not points:
+                    continue
+                open_loop = mode == "open"
+                ax.errorbar(
+                    [n for n, _ in points],
+                    [v[0] for _, v in points],
+                    yerr=[v[1] for _, v in points],
+                    color=colour[model],
+                    linestyle="--" if open_loop else "-",
+                    marker="s" if open_loop else "o",
+                    capsize=3,
+                    label=model + (" (open loop)" if open_loop else ""),
+                )
+                paper.update(
+                    (r["agents"], r["paper_nsp_percent"][-1]) for r in rs if r["paper_nsp_percent"]
+                )
+            if paper and with_paper:
+                n = sorted(paper)
+                ax.plot(n, [paper[k] for k in n], "k:", marker="x", label="paper NSP")
+            ax.set_title(scene, fontsize=9)
+            ax.set_xlabel("number of agents N")
+            ax.set_ylim(bottom=0)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        row_axes[0].set_ylabel(y_label, fontsize=8)
+    fig.suptitle("Density generalisation (paper supplement A.1), average of the 3 intervals")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -14,22 +14,26 @@ def collision_rate(colliding_pairs: Tensor | int, n_agents: Tensor | int) -> Ten
     return torch.where(pairs > 0, m / pairs.clamp_min(1), torch.zeros_like(m))
 
 
-def window_collision_pairs(positions: Tensor, alive: Tensor, threshold_px: float) -> Tensor:
+def window_collision_pairs(positions: Tensor, alive: Tensor | None, threshold_px: float) -> Tensor:
     """M over one window: pairs with min_t ||p_a(t) - p_b(t)|| < threshold (paper: 2r).
+
+    The contact ledger's predicate exactly: d^2 < threshold^2 in float64, so touching discs
+    (d = 2r) do not collide and float32 rounding cannot move a pair across the threshold.
 
     Args:
         positions: ``[T, N, 2]`` trajectories over the window, px.
-        alive: ``[T, N]`` bool, which agents exist at each frame.
+        alive: ``[T, N]`` bool, which agents exist at each frame (None: all of them).
         threshold_px: collision distance 2r, px.
 
     Returns:
         ``[N, N]`` bool, upper triangle: the pairs that collided at any frame.
     """
-    n = positions.shape[1]
-    d = torch.cdist(positions, positions)  # [T, N, N]
-    both = alive[:, :, None] & alive[:, None, :]
-    hit = ((d < threshold_px) & both).any(0)
-    return torch.triu(hit, diagonal=1) & ~torch.eye(n, dtype=torch.bool, device=hit.device)
+    p = positions.to(torch.float64)
+    d2 = ((p[:, :, None, :] - p[:, None, :, :]) ** 2).sum(-1)  # [T, N, N]
+    close = d2 < float(threshold_px) ** 2
+    if alive is not None:
+        close &= alive[:, :, None] & alive[:, None, :]
+    return torch.triu(close.any(0), diagonal=1)
 
 
 def minimum_distance(positions: Tensor, alive: Tensor) -> Tensor:
