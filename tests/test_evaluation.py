@@ -229,9 +229,9 @@ def test_cli_evaluate_all_folds_average(
 ) -> None:
     """--fold all with a {fold} pattern: one table per fold and the average (two small folds
     here; the five real ones take minutes)."""
-    import nsp_env.cli
+    import nsp_env.cli.evaluate
 
-    monkeypatch.setattr(nsp_env.cli, "EVALUATE_FOLDS", ("zara1", "hotel"))
+    monkeypatch.setattr(nsp_env.cli.evaluate, "EVALUATE_FOLDS", ("zara1", "hotel"))
     pattern = str(small_checkpoint).replace("zara1", "{fold}")
     (small_checkpoint.parent / "hotel.safetensors").write_bytes(small_checkpoint.read_bytes())
     code, out, err = _cli(
