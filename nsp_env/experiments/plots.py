@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -10,7 +11,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def _density_panels(rows: list[dict]) -> list[tuple[str, object, bool]]:
+def _density_panels(
+    rows: list[dict],
+) -> list[tuple[str, Callable[[dict], tuple[float, float] | None], bool]]:
     """(y label, row -> (mean, std) or None, draw the paper's NSP) for each panel row."""
 
     def rate(r: dict):
