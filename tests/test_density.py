@@ -116,6 +116,9 @@ def test_closed_loop_policy_and_table_labels_modes() -> None:
     assert closed["mode"] == "closed" and len(closed["rates_percent"]) == 1
     table = format_density_table(summarise([closed, opened]))
     assert "| corridor | 15 | cv | closed |" in table
+    header, rule = table.splitlines()[:2]  # one interval: one interval column
+    assert "| (1) % | avg % |" in header and "(2) %" not in header.split("paper")[0]
+    assert header.count("|") == rule.count("|")
     assert "| corridor | 15 | cv | open (sf25 crowd) |" in table
     with pytest.raises(ValueError, match="not a predictor"):
         run_density_cell("corridor", 15, "sf25", 0, protocol, mode="open")

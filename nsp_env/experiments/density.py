@@ -470,11 +470,10 @@ def format_density_table(rows: list[dict]) -> str:
     simulated crowd and its 12 predicted frames are scored)."""
     scales = {r["small_disc"]["scale"] for r in rows if "small_disc" in r}
     small = f" | avg % at discs {'/'.join(f'{v:g}' for v in sorted(scales))} r" if scales else ""
-    lines = [
-        f"| scene | N | model | mode | (1) % | (2) % | (3) % | avg %{small} "
-        "| paper NSP (1)/(2)/(3)/avg % |",
-        "| --- " * (10 if scales else 9) + "|",
-    ]
+    intervals = len(rows[0]["mean_percent"]) - 1 if rows else 3
+    columns = ["scene", "N", "model", "mode", *(f"({k + 1}) %" for k in range(intervals))]
+    header = " | ".join(columns) + f" | avg %{small} | paper NSP (1)/(2)/(3)/avg %"
+    lines = [f"| {header} |", "| --- " * (len(columns) + 2 + bool(scales)) + "|"]
     for r in rows:
         m, s = r["mean_percent"], r["std_percent"]
         cells = " | ".join(f"{a:.2f} +- {b:.2f}" for a, b in zip(m, s, strict=True))
