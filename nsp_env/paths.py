@@ -1,8 +1,9 @@
 """Where the real datasets live.
 
 The project never ships data. It reads it from a root folder given explicitly, or by the
-``NSP_DATA`` environment variable, or ``../shared/data`` relative to the working directory or to
-the repository checkout when that folder exists.
+``NSP_DATA`` environment variable, or else ``../shared/data`` relative to the working directory or
+to the repository checkout when that folder exists. A ``NSP_DATA`` that names no folder is an
+error, not a reason to look elsewhere: the user asked for that folder.
 """
 
 from __future__ import annotations
@@ -19,12 +20,9 @@ class DataNotFoundError(FileNotFoundError):
 
 
 def _candidates() -> list[Path]:
-    out = []
     if os.environ.get(DATA_ENV_VAR):
-        out.append(Path(os.environ[DATA_ENV_VAR]).expanduser())
-    out.append(Path.cwd() / ".." / "shared" / "data")
-    out.append(_REPO_ROOT / ".." / "shared" / "data")
-    return out
+        return [Path(os.environ[DATA_ENV_VAR]).expanduser()]
+    return [Path.cwd() / ".." / "shared" / "data", _REPO_ROOT / ".." / "shared" / "data"]
 
 
 def find_data_root() -> Path | None:
@@ -43,6 +41,11 @@ def data_root(root: str | os.PathLike | None = None) -> Path:
             raise DataNotFoundError(f"data root {path} does not exist or is not a folder")
         return path.resolve()
     found = find_data_root()
+    if found is None and os.environ.get(DATA_ENV_VAR):
+        raise DataNotFoundError(
+            f"{DATA_ENV_VAR}={os.environ[DATA_ENV_VAR]} is not a folder: point it at the folder "
+            "that holds sdd/ and eth_ucy/, or unset it to use ../shared/data"
+        )
     if found is None:
         raise DataNotFoundError(
             "no dataset folder found: set the NSP_DATA environment variable to the folder that "

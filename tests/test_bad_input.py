@@ -724,6 +724,19 @@ def test_data_wrong_root(tmp_path: Path) -> None:
         load_nsp_split(tmp_path / "nope", "test")
 
 
+def test_nsp_data_naming_no_folder_is_an_error_not_a_fallback(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from nsp_env.paths import DataNotFoundError, data_root, find_data_root
+
+    monkeypatch.setenv("NSP_DATA", str(tmp_path / "typo"))
+    assert find_data_root() is None  # ../shared/data is not used behind the user's back
+    with pytest.raises(DataNotFoundError, match=r"NSP_DATA=.*typo is not a folder.*unset it"):
+        data_root()
+    monkeypatch.setenv("NSP_DATA", str(tmp_path))
+    assert data_root() == tmp_path.resolve()
+
+
 def test_data_root_without_dataset(tmp_path: Path) -> None:
     with pytest.raises(DatasetMissingError, match="TrajNet test folder not found"):
         trajnet_videos(tmp_path, "test")
