@@ -6,7 +6,6 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from nsp_env.cli.arguments import positive_int, seed_value
@@ -103,11 +102,18 @@ def _evaluate_checkpoints(args: argparse.Namespace, folds: list[str]) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``nsp-env evaluate``; returns the exit code."""
-    import dataclasses
+    folds, goals = _folds_and_goals(args)
+    checkpoints = _evaluate_checkpoints(args, folds)  # fail on a missing file before loading data
+    if args.dataset == "eth_ucy":
+        return _evaluate_eth_ucy(args, folds, checkpoints)
+    if args.dataset == "trajnet":
+        return _evaluate_trajnet(args, checkpoints, goals)
+    return _evaluate_sdd(args, checkpoints, goals)
 
-    from nsp_env.models.checkpoint import load_nsp
-    from nsp_env.training.data import first_windows
 
+def _folds_and_goals(args: argparse.Namespace) -> tuple[list[str | None], str]:
+    """The folds to evaluate (``[None]`` for SDD) and the goal source; raises ValueError for a
+    bad combination of options."""
     if args.dataset == "eth_ucy":
         if args.fold is None:
             raise ValueError(
@@ -138,68 +144,83 @@ def run(args: argparse.Namespace) -> int:
             f"argument --goals: no Y-net goals exist for {args.dataset} (only for the NSP SDD "
             "test windows, --dataset sdd); use --goals gt"
         )
-    checkpoints = _evaluate_checkpoints(args, folds)  # fail on a missing file before loading data
+    return folds, goals
 
-    def load(fold: str | None) -> tuple:
-        (name, path), goal = checkpoints[fold]
-        model, cvae, card = load_nsp(path)
-        goal_model = load_nsp(goal[1])[0] if goal else None
-        return name, model, cvae, card, goal_model
 
-    def subset(batch):
-        return first_windows(batch, args.subset) if args.subset else batch
+def _load(checkpoints: dict, fold: str | None) -> tuple:
+    """(name, model, CVAE, card, goal-only model or None) of a fold's checkpoints."""
+    from nsp_env.models.checkpoint import load_nsp
 
-    def as_dicts(rows) -> list[dict]:
-        return [dataclasses.asdict(r) for r in rows]
+    (name, path), goal = checkpoints[fold]
+    model, cvae, card = load_nsp(path)
+    goal_model = load_nsp(goal[1])[0] if goal else None
+    return name, model, cvae, card, goal_model
 
-    if args.dataset == "eth_ucy":
-        return _evaluate_eth_ucy(args, folds, load, subset, as_dicts)
-    name, model, cvae, card, goal_model = load(None)
-    if args.dataset == "trajnet":
-        from nsp_env.datasets.trajnet import load_sdd_trajnet
-        from nsp_env.evaluation.sdd import evaluate_trajnet, format_table
-        from nsp_env.training.data import sdd_fields
 
-        test = subset(load_sdd_trajnet(args.data, "test"))
-        rows_px, rows_m = evaluate_trajnet(
-            test,
-            sdd_fields(test, args.data),
-            model,
-            goal_model,
-            cvae,
-            root=args.data,
-            seed=args.seed,
-        )
-        title = (
-            f"SDD TrajNet test ({test.num_agents} pedestrians), checkpoint {name}: DIAGNOSTIC "
-            "with the ground-truth goal (no Y-net goals for TrajNet), not the paper's protocol"
-        )
-        if args.json:
-            payload = {"rows_px": as_dicts(rows_px), "rows_m": as_dicts(rows_m)}
-            print(
-                json.dumps(
-                    {
-                        "dataset": "trajnet",
-                        "checkpoint": name,
-                        "card": card,
-                        "agents": test.num_agents,
-                        "goals": goals,
-                        **payload,
-                    },
-                    indent=2,
-                )
+def _subset(args: argparse.Namespace, batch):
+    """The windows of the first ``--subset`` test pedestrians (all without it)."""
+    from nsp_env.training.data import first_windows
+
+    return first_windows(batch, args.subset) if args.subset else batch
+
+
+def _as_dicts(rows) -> list[dict]:
+    import dataclasses
+
+    return [dataclasses.asdict(r) for r in rows]
+
+
+def _evaluate_trajnet(args: argparse.Namespace, checkpoints: dict, goals: str) -> int:
+    """``nsp-env evaluate --dataset trajnet``: pixels and metres, ground-truth goal."""
+    from nsp_env.datasets.trajnet import load_sdd_trajnet
+    from nsp_env.evaluation.sdd import evaluate_trajnet, format_table
+    from nsp_env.training.data import sdd_fields
+
+    name, model, cvae, card, goal_model = _load(checkpoints, None)
+    test = _subset(args, load_sdd_trajnet(args.data, "test"))
+    rows_px, rows_m = evaluate_trajnet(
+        test,
+        sdd_fields(test, args.data),
+        model,
+        goal_model,
+        cvae,
+        root=args.data,
+        seed=args.seed,
+    )
+    title = (
+        f"SDD TrajNet test ({test.num_agents} pedestrians), checkpoint {name}: DIAGNOSTIC "
+        "with the ground-truth goal (no Y-net goals for TrajNet), not the paper's protocol"
+    )
+    if args.json:
+        payload = {"rows_px": _as_dicts(rows_px), "rows_m": _as_dicts(rows_m)}
+        print(
+            json.dumps(
+                {
+                    "dataset": "trajnet",
+                    "checkpoint": name,
+                    "card": card,
+                    "agents": test.num_agents,
+                    "goals": goals,
+                    **payload,
+                },
+                indent=2,
             )
-        else:
-            print(format_table(rows_px, f"{title}, pixels"))
-            print()
-            print(format_table(rows_m, f"{title}, metres (pixels x the TrajNet ratio)"))
-        return 0
+        )
+    else:
+        print(format_table(rows_px, f"{title}, pixels"))
+        print()
+        print(format_table(rows_m, f"{title}, metres (pixels x the TrajNet ratio)"))
+    return 0
 
+
+def _evaluate_sdd(args: argparse.Namespace, checkpoints: dict, goals: str) -> int:
+    """``nsp-env evaluate`` on the NSP SDD test windows (the paper's protocol with Y-net goals)."""
     from nsp_env.datasets import load_nsp_split
     from nsp_env.evaluation.sdd import PAPER_SDD_NOTE, evaluate_sdd, format_table
     from nsp_env.training.data import sdd_fields
 
-    test = subset(load_nsp_split(args.data, "test"))
+    name, model, cvae, card, goal_model = _load(checkpoints, None)
+    test = _subset(args, load_nsp_split(args.data, "test"))
     sampled, notes = None, [PAPER_SDD_NOTE]
     if goals == "sampler":
         sampled, note = _sampled_goals(args, test, "sdd", args.goal_sampler or "goals_sdd")
@@ -223,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
                     "card": card,
                     "agents": test.num_agents,
                     "goals": goals,
-                    "rows": as_dicts(rows),
+                    "rows": _as_dicts(rows),
                 },
                 indent=2,
             )
@@ -244,13 +265,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate_eth_ucy(
-    args: argparse.Namespace,
-    folds: list[str],
-    load: Callable,
-    subset: Callable,
-    as_dicts: Callable,
-) -> int:
+def _evaluate_eth_ucy(args: argparse.Namespace, folds: list[str], checkpoints: dict) -> int:
     """``nsp-env evaluate --dataset eth_ucy``: one table per fold (+ the average over folds)."""
     from nsp_env.evaluation.eth_ucy import (
         average_over_folds,
@@ -263,7 +278,7 @@ def _evaluate_eth_ucy(
 
     per_fold, report = {}, {}
     for fold in folds:
-        name, model, cvae, card, goal_model = load(fold)
+        name, model, cvae, card, goal_model = _load(checkpoints, fold)
         if model.config.dataset != fold:
             print(
                 f"note: checkpoint {name} was built for {model.config.dataset!r}, not the "
@@ -271,7 +286,7 @@ def _evaluate_eth_ucy(
                 file=sys.stderr,
             )
         batch, fields = load_eth_ucy_test(fold, args.data)
-        batch = subset(batch)
+        batch = _subset(args, batch)
         start = time.perf_counter()
         sampled, notes = None, []
         if args.goals == "sampler":
@@ -296,7 +311,7 @@ def _evaluate_eth_ucy(
             "card": card,
             "agents": batch.num_agents,
             "wall_s": round(wall, 2),
-            "rows": as_dicts(rows),
+            "rows": _as_dicts(rows),
         }
         if not args.json:
             print(format_eth_ucy_table(rows, fold, batch.num_agents, name, args.goals or "gt"))
@@ -308,7 +323,7 @@ def _evaluate_eth_ucy(
     if args.json:
         out = {"dataset": "eth_ucy", "goals": args.goals or "gt", "units": "m", "folds": report}
         if average is not None:
-            out["average"] = as_dicts(average)
+            out["average"] = _as_dicts(average)
         print(json.dumps(out, indent=2))
     elif average is not None:
         print(
