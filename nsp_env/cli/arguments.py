@@ -6,54 +6,47 @@ import argparse
 import math
 
 
+def _checked(text: str, convert, what: str, ok, bound: str):
+    """``convert(text)``, or argparse's error naming ``what`` was expected; then the error
+    ``bound`` unless ``ok(value)``."""
+    try:
+        value = convert(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not ok(value):
+        raise argparse.ArgumentTypeError(f"expected {bound}, got {value}")
+    return value
+
+
 def positive_int(text: str) -> int:
     """An integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+    return _checked(text, int, "a positive integer", lambda v: v >= 1, "a positive integer")
 
 
 def positive_float(text: str) -> float:
     """A finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {value}")
-    return value
+    return _checked(
+        text, float, "a positive number", lambda v: v > 0 and math.isfinite(v),
+        "a positive finite number",
+    )  # fmt: skip
 
 
 def time_step(text: str) -> int | str:
     """A time step of a video on the 2.5 fps grid, an integer >= 0 (or "busiest")."""
     if text == "busiest":
         return text
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a time step (an integer >= 0, 0.4 s units), got {text!r}"
-        ) from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a time step >= 0, got {value}")
-    return value
+    return _checked(
+        text, int, "a time step (an integer >= 0, 0.4 s units)", lambda v: v >= 0,
+        "a time step >= 0",
+    )  # fmt: skip
 
 
 def seed_value(text: str) -> int:
     """A random seed: an integer 0 <= seed < 2**63 (torch.Generator's range)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected a seed (an integer >= 0), got {text!r}"
-        ) from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"expected a seed 0 <= seed < 2**63, got {value}")
-    return value
+    return _checked(
+        text, int, "a seed (an integer >= 0)", lambda v: 0 <= v < 2**63,
+        "a seed 0 <= seed < 2**63",
+    )  # fmt: skip
 
 
 def command_parser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser:
