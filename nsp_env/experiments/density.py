@@ -144,8 +144,7 @@ def run_density_cell(
         for s in starts
     ]
     ledgers = [ContactLedger(1, n_agents) for _ in scored]
-    present = [torch.zeros(n_agents, dtype=torch.bool) for _ in scored]
-    frames_px: list[list[torch.Tensor]] = [[] for _ in scored]  # for the small-disc score
+    frames_px: list[list[torch.Tensor]] = [[] for _ in scored]  # scored frames, px
     frames_present: list[list[torch.Tensor]] = [[] for _ in scored]
     sim.reset(seed=seed)
     for frame in range(1, steps + 1):
@@ -154,16 +153,15 @@ def run_density_cell(
             if frame in frames:
                 ledgers[k].record(outcome.contacts)
                 # An agent that arrives in this step is still scored at its arrival point.
-                here = sim.state.alive[0] | outcome.arrived[0]
-                present[k] |= here
                 frames_px[k].append(sim.state.position[0].clone())
-                frames_present[k].append(here)
-    rates = []
-    for ledger, alive in zip(ledgers, present, strict=True):
-        rates.append(100.0 * float(ledger.collision_rate(int(alive.sum()))[0]))
+                frames_present[k].append(sim.state.alive[0] | outcome.arrived[0])
     intervals = [
         (torch.stack(p), torch.stack(a)) for p, a in zip(frames_px, frames_present, strict=True)
     ]
+    present = [a.any(0) for _, a in intervals]  # [N]: scored in some frame of the interval
+    rates = []
+    for ledger, alive in zip(ledgers, present, strict=True):
+        rates.append(100.0 * float(ledger.collision_rate(int(alive.sum()))[0]))
     return {
         "scene": scene_name,
         "agents": n_agents,
