@@ -126,6 +126,30 @@ def test_average_over_folds() -> None:
     assert avg.paper is None  # the paper's AVG is over all five folds
 
 
+def test_table_compares_paper_rate_with_ground_truth_in_each_grouping() -> None:
+    """Every paper R_col sits beside our rate and the ground truth's, grouping by grouping."""
+    from nsp_env.evaluation.scoring import format_table
+
+    def row(method: str, window: float, video: float, paper: float | None) -> Row:
+        col = (
+            Collision("window", 30.0, "px", 1, 100, window),
+            Collision("video", 30.0, "px", 1, 1000, video),
+        )
+        return Row(method, "Y-net 20", 1.0, 2.0, "px", col, None, paper)
+
+    rows = [row("ground truth", 0.0508, 0.00118, None), row("NSP", 0.046, 0.0011, 0.0042)]
+    table = format_table(rows, "t")
+    header = table.splitlines()[2]
+    assert "R_col per window 2r=30 px" in header and "R_col per video 2r=30 px" in header
+    assert "paper R_col (Tab. 3, grouping unstated)" in header
+    (note,) = [line for line in table.splitlines() if line.startswith("Paper R_col for NSP")]
+    assert "0.42 % (grouping unstated)" in note
+    assert "4.60 % per window 2r=30 px (ground truth 5.08 %)" in note
+    assert "0.11 % per video 2r=30 px (ground truth 0.12 %)" in note
+    # No paper rate, no comparison sentence.
+    assert "Paper R_col for" not in format_table(rows[:1], "t")
+
+
 # -- ETH/UCY in metres ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def zara1(data_root: Path):

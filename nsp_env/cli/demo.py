@@ -14,15 +14,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``nsp-env demo`` and its options."""
     p = sub.add_parser(
         "demo",
-        help="simulate a crowd on a built-in scene, write a video, print collision and goal rates",
+        help="simulate a crowd on a scene, write a video, print collision and goal rates",
         description="Simulate N pedestrians under NSP-SFM forces (by default the scene's "
         "shipped NSP checkpoint: learned tau, k_nj and k_env), write a video with force arrows "
         "and print the collision rate and goal success.",
     )
-    p.add_argument("--scene", default="plaza", help="scene name or YAML path (default: plaza)")
+    p.add_argument(
+        "--scene",
+        default="plaza",
+        help="any scene `nsp-env scenes` lists: a built-in (plaza, corridor, crossing), "
+        "sdd/<video>, eth_ucy/<scene>, or a scene YAML path (default: plaza)",
+    )
     p.add_argument("--agents", type=positive_int, default=100, help="number of pedestrians")
     p.add_argument(
-        "--steps", type=positive_int, default=150, help="steps of 0.4 s (default 150 = 60 s)"
+        "--steps",
+        type=positive_int,
+        default=150,
+        help="at most this many steps of 0.4 s (default 150 = 60 s); the run stops earlier, "
+        "and says so, once every pedestrian has reached its goal and left",
     )
     p.add_argument("--seed", type=seed_value, default=0, help="random seed")
     p.add_argument(
@@ -130,14 +139,22 @@ def run(args: argparse.Namespace) -> int:
         f"scene {scene.name}: {args.agents} agents, {summary['steps']} steps of {config.dt} s, "
         f"model {args.model}"
     )
+    if summary["steps"] < args.steps:
+        print(
+            f"stopped after {summary['steps']} of {args.steps} steps "
+            f"({summary['steps'] * config.dt:.1f} s): every pedestrian reached its goal and left"
+        )
+    pairs = args.agents * (args.agents - 1) // 2
     print(
-        f"collision rate (whole run, 2r = {two_r:.0f} px): "
-        f"{100 * summary['collision_rate_episode']:.2f} %  "
-        f"({summary['colliding_pairs_episode']} of {args.agents * (args.agents - 1) // 2} pairs)"
+        f"collision rate per 4.8 s window (the paper's metric, 2r = {two_r:.0f} px): "
+        f"{100 * summary['collision_rate_4.8s_windows_mean']:.3f} %  "
+        f"(pairs that touched in a window / pairs of the pedestrians present in it, mean over "
+        f"{windows.numel()} windows)"
     )
     print(
-        f"collision rate (mean over 4.8 s windows): "
-        f"{100 * summary['collision_rate_4.8s_windows_mean']:.3f} %"
+        f"collision rate over the whole run (not the paper's): "
+        f"{100 * summary['collision_rate_episode']:.2f} %  "
+        f"({summary['colliding_pairs_episode']} pairs that ever touched / all {pairs} pairs)"
     )
     print(
         f"goal success: {100 * summary['goal_success']:.1f} %, "

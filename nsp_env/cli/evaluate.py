@@ -11,6 +11,9 @@ from pathlib import Path
 from nsp_env.cli.arguments import positive_int, seed_value
 
 EVALUATE_FOLDS = ("eth", "hotel", "univ", "zara1", "zara2")
+#: Seed of the sampled goals (`nsp_env.goals.training.VALIDATION_SEED`; not imported, so that
+#: ``--help`` stays fast): the model cards' goal-sampler numbers use it.
+VALIDATION_SEED = 1234
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -51,8 +54,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--goal-checkpoint",
         default=None,
-        help="stage-1 checkpoint for the 'goal attraction only' row (with --fold all, a "
-        "pattern containing {fold})",
+        help="checkpoint whose Goal-Network gives the 'goal attraction only' row (run with "
+        "the collision and environment forces off): a run's stage-1 goal/best.safetensors, or "
+        "a shipped combined checkpoint such as sdd (stage 2 keeps the Goal-Network frozen, so "
+        "it is stage 1's); with --fold all, a pattern containing {fold}",
     )
     p.add_argument(
         "--goals",
@@ -75,6 +80,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="only the windows of the first N test pedestrians (quick checks)",
     )
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the CVAE samples")
+    p.add_argument(
+        "--goal-seed",
+        type=seed_value,
+        default=VALIDATION_SEED,
+        help=f"seed of the 20 goals of --goals sampler (default {VALIDATION_SEED}, the seed the "
+        "samplers were selected and their model cards scored with)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=run)
 
@@ -349,9 +361,12 @@ def _sampled_goals(args: argparse.Namespace, batch, prefix: str, sampler_name: s
     from nsp_env.goals.training import K_GOALS, protocol_goals, scenes_of
 
     sampler = GoalSampler.from_checkpoint(sampler_name, scenes_of(batch, prefix, args.data))
-    goals = protocol_goals(sampler, batch, args.seed)
+    goals = protocol_goals(sampler, batch, args.goal_seed)
     error = float(best_of_k_goal_error(goals, batch.goals_oracle).mean())
-    note = f"Goal sampler {sampler_name}: best-of-{K_GOALS} goal error {error:.2f} px"
+    note = (
+        f"Goal sampler {sampler_name} (--goal-seed {args.goal_seed}): best-of-{K_GOALS} goal "
+        f"error {error:.2f} px"
+    )
     if prefix == "eth_ucy":
         from nsp_env.evaluation.eth_ucy import pixels_to_metres
 

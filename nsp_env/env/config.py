@@ -80,7 +80,8 @@ class CrowdConfig:
         action_out_of_bounds: "clip" finite out-of-bound actions to the bounds (counted in
             ``infos``) or "error".
         max_desired_speed_mps: cap on |v_des| (keeps late agents from sprinting), m/s.
-        agent_radius_m: disc radius for contacts; None uses the scene's (15 px SDD, 0.2 m ETH/UCY).
+        agent_radius_m: disc radius for contacts; None uses the scene's (15 px SDD, 0.2 m
+            ETH/UCY, 7.5 px built-ins).
         contact_mode: pymunk "sense" (detect only) or "resolve" (non-penetration).
         walls: "solid" keeps discs out of obstacle pixels (`nsp_env.physics.walls`); "none"
             leaves only the paper's soft F_env.

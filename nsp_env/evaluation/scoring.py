@@ -265,7 +265,7 @@ def format_table(rows: list[Row], title: str, notes: Sequence[str] = ()) -> str:
         f"FDE {units}",
         "paper ADE / FDE",
         *(f"R_col {label}" for label in labels),
-        "paper R_col",
+        "paper R_col (Tab. 3, grouping unstated)",
     ]
     lines = [
         f"### {title}",
@@ -286,6 +286,30 @@ def format_table(rows: list[Row], title: str, notes: Sequence[str] = ()) -> str:
             paper_col,
         ]
         lines.append("| " + " | ".join(cells) + " |")
-    for note in (GROUPING_NOTE, *notes):
+    for note in (GROUPING_NOTE, *paper_collision_notes(rows), *notes):
         lines += ["", note]
     return "\n".join(lines)
+
+
+def paper_collision_notes(rows: Sequence[Row]) -> list[str]:
+    """One sentence per row carrying a paper R_col: our rate in every grouping beside the ground
+    truth's in the same grouping, so that no comparison mixes denominators."""
+    truth = next((r for r in rows if r.method == "ground truth"), None)
+    notes = []
+    for r in rows:
+        if r.paper_collision is None:
+            continue
+        ours = []
+        for c in r.collisions:
+            gt = (
+                ""
+                if truth is None
+                else f" (ground truth {100 * truth.rate(c.grouping, c.two_r):.2f} %)"
+            )
+            ours.append(f"{100 * c.rate:.2f} % {c.label}{gt}")
+        notes.append(
+            f"Paper R_col for {r.method}: {100 * r.paper_collision:.2f} % (grouping unstated); "
+            f"ours: {'; '.join(ours)}. Compare like with like: each of our rates beside the "
+            "ground truth's in the same grouping."
+        )
+    return notes

@@ -57,7 +57,9 @@ PAPER_SDD = {
 
 #: Paper collision rate (spec 9.3, Tab. 3), SDD: NSP-SFM 0.42 % (Y-net 0.47 %, S-CSR 0.42 %).
 PAPER_SDD_COLLISION = {"NSP-SFM deterministic": 0.0042}
-PAPER_SDD_NOTE = "Paper, Tab. 3 (SDD): R_col Y-net 0.47 %, S-CSR 0.42 %, NSP-SFM 0.42 %."
+PAPER_SDD_NOTE = (
+    "Paper, Tab. 3 (SDD, grouping unstated): R_col Y-net 0.47 %, S-CSR 0.42 %, NSP-SFM 0.42 %."
+)
 
 #: SDD in pixels: the paper's radius r = 15 px (2r = 30 px) and 2r = 15 px (spec 8).
 SDD_SCORING = Scoring("px", (30.0, 15.0), None, PAPER_SDD, PAPER_SDD_COLLISION)
