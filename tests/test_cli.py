@@ -56,6 +56,21 @@ def test_demo_writes_video_and_summary(tmp_path: Path) -> None:
     assert (tmp_path / "demo.mp4").stat().st_size > 1000
 
 
+def test_demo_names_the_papers_rate_and_announces_an_early_stop(tmp_path: Path) -> None:
+    result = run_cli(
+        "demo", "--scene", "crossing", "--agents", "4", "--steps", "400", "--model", "sf25",
+        "--no-video", "--out", str(tmp_path),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["steps"] < 400  # 48 m at ~1.3 m/s: everyone arrives within ~100 steps
+    assert f"stopped after {summary['steps']} of 400 steps" in result.stdout
+    lines = result.stdout.splitlines()
+    window = next(i for i, x in enumerate(lines) if "per 4.8 s window (the paper's metric" in x)
+    whole = next(i for i, x in enumerate(lines) if "over the whole run (not the paper's)" in x)
+    assert window < whole and "all 6 pairs" in lines[whole]
+
+
 def test_scenes_lists_and_renders(tmp_path: Path) -> None:
     result = run_cli("scenes", "--render", str(tmp_path))
     assert result.returncode == 0, result.stderr
