@@ -33,6 +33,10 @@ from sb3_supersuit import default_background, rl_crowd
 ENV_NAME = "nsp_crowd_parallel"
 
 
+#: The budget of ``--smoke``: every code path once, in seconds.
+SMOKE = {"iterations": 1, "train_batch": 200, "n_agents": 12, "learned_agents": 4, "max_steps": 30}
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--iterations", type=int, default=20, help="PPO training iterations")
@@ -49,7 +53,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="join this Ray cluster (e.g. auto or ray://host:10001); default: a local instance",
     )
-    return p.parse_args(argv)
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="a quick run for tests and CI (seconds, not a result): "
+        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
+        + "; options given explicitly still win",
+    )
+    args = p.parse_args(argv)
+    if args.smoke:
+        p.set_defaults(**SMOKE)
+        args = p.parse_args(argv)
+    return args
 
 
 def _float(value) -> float | None:

@@ -8,7 +8,8 @@ same starts, goals and crowd), and a markdown table reports success rate, collis
 mean time to goal.
 
     pip install -e ".[rl]"
-    python examples/sb3_crowdnav.py --timesteps 60000 --eval-episodes 20 --out crowdnav_ppo
+    python examples/sb3_crowdnav.py --background sf25  # docs/crowdnav.md's table
+    python examples/sb3_crowdnav.py --smoke            # seconds, for tests
 
 Writes ``<out>/learning_curve.png``, ``<out>/results.json``, ``<out>/results.md`` and the
 trained model ``<out>/ppo_crowdnav.zip``.
@@ -33,10 +34,14 @@ from nsp_env.env.registration import CROWDNAV_ID
 Act = Callable[[np.ndarray, CrowdNavEnv], np.ndarray]
 
 
+#: The budget of ``--smoke``: every code path once, in seconds.
+SMOKE = {"timesteps": 256, "eval_episodes": 2, "n_background": 6, "max_steps": 40}
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--timesteps", type=int, default=60_000, help="PPO training steps")
-    p.add_argument("--eval-episodes", type=int, default=20, help="evaluation episodes per agent")
+    p.add_argument("--timesteps", type=int, default=80_000, help="PPO training steps")
+    p.add_argument("--eval-episodes", type=int, default=30, help="evaluation episodes per agent")
     p.add_argument("--out", type=Path, default=Path("crowdnav_ppo"), help="output folder")
     p.add_argument("--scene", default="corridor", help="scene (default: corridor)")
     p.add_argument("--n-background", type=int, default=20, help="background pedestrians")
@@ -50,7 +55,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
-    return p.parse_args(argv)
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="a quick run for tests and CI (seconds, not a result): "
+        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
+        + "; options given explicitly still win",
+    )
+    args = p.parse_args(argv)
+    if args.smoke:
+        p.set_defaults(**SMOKE)
+        args = p.parse_args(argv)
+    return args
 
 
 def env_kwargs(args: argparse.Namespace) -> dict:

@@ -34,6 +34,10 @@ from sb3_supersuit import default_background, rl_crowd
 GROUP = "ped"  # TorchRL groups PettingZoo agents by the name before "_": ped_0, ped_1, ...
 
 
+#: The budget of ``--smoke``: every code path once, in seconds.
+SMOKE = {"iterations": 1, "frames": 100, "n_agents": 12, "learned_agents": 4, "max_steps": 30}
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--iterations", type=int, default=20, help="collection + PPO update rounds")
@@ -46,7 +50,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-steps", type=int, default=200, help="episode limit, steps of 0.4 s")
     p.add_argument("--epochs", type=int, default=5, help="PPO epochs per iteration")
     p.add_argument("--seed", type=int, default=0, help="seed")
-    return p.parse_args(argv)
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="a quick run for tests and CI (seconds, not a result): "
+        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
+        + "; options given explicitly still win",
+    )
+    args = p.parse_args(argv)
+    if args.smoke:
+        p.set_defaults(**SMOKE)
+        args = p.parse_args(argv)
+    return args
 
 
 def make_env(args: argparse.Namespace):

@@ -21,15 +21,7 @@ def load_example():
 def test_sb3_crowdnav_example_tiny_budget(tmp_path: Path, capsys) -> None:
     pytest.importorskip("stable_baselines3")
     example = load_example()
-    summary = example.main(
-        [
-            "--timesteps", "256",
-            "--eval-episodes", "2",
-            "--n-background", "6",
-            "--max-steps", "40",
-            "--out", str(tmp_path),
-        ]
-    )  # fmt: skip
+    summary = example.main(["--smoke", "--out", str(tmp_path)])
     for name in ("learning_curve.png", "results.json", "results.md", "ppo_crowdnav.zip"):
         assert (tmp_path / name).stat().st_size > 0, name
     results = summary["results"]

@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-TINY_CROWD = ["--n-agents", "12", "--learned-agents", "4", "--max-steps", "30"]
 
 
 def run_example(name: str, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
@@ -49,9 +48,11 @@ def test_sb3_supersuit_example_tiny_budget(tmp_path: Path) -> None:
     pytest.importorskip("stable_baselines3")
     pytest.importorskip("supersuit")
     proc = run_example(
-        "sb3_supersuit.py", "--timesteps", "256", "--eval-episodes", "1", *TINY_CROWD,
-        "--out", str(tmp_path),
-    )  # fmt: skip
+        "sb3_supersuit.py",
+        "--smoke",
+        "--out",
+        str(tmp_path),
+    )
     for name in ("ppo_shared.zip", "vecnormalize.pkl", "learning_curve.png", "results.json"):
         assert (tmp_path / name).stat().st_size > 0, name
     summary = json.loads((tmp_path / "results.json").read_text())
@@ -66,9 +67,11 @@ def test_rl_cross_the_crowd_example_tiny_budget(tmp_path: Path) -> None:
     pytest.importorskip("stable_baselines3")
     pytest.importorskip("supersuit")
     proc = run_example(
-        "rl_cross_the_crowd.py", "--timesteps", "256", "--eval-episodes", "1",
-        "--n-agents", "20", "--max-steps", "40", "--out", str(tmp_path),
-    )  # fmt: skip
+        "rl_cross_the_crowd.py",
+        "--smoke",
+        "--out",
+        str(tmp_path),
+    )
     for name in ("learning_curve.png", "results.md", "results.json", "ppo_shared.zip"):
         assert (tmp_path / name).stat().st_size > 0, name
     summary = json.loads((tmp_path / "results.json").read_text())
@@ -92,9 +95,12 @@ def test_rllib_parallel_example_tiny_budget(tmp_path: Path) -> None:
         "gymnasium, so it may live in a separate virtual environment)",
     )
     proc = run_example(
-        "rllib_parallel.py", "--iterations", "1", "--train-batch", "200", *TINY_CROWD,
-        "--out", str(tmp_path), timeout=180.0,
-    )  # fmt: skip
+        "rllib_parallel.py",
+        "--smoke",
+        "--out",
+        str(tmp_path),
+        timeout=180.0,
+    )
     summary = json.loads((tmp_path / "results.json").read_text())
     assert len(summary["history"]) == 1
     assert summary["history"][0]["env_steps"] >= 200
@@ -107,9 +113,11 @@ def test_torchrl_pettingzoo_example_tiny_budget(tmp_path: Path) -> None:
         "torchrl", reason="torchrl is not installed (optional extra nsp-env[torchrl])"
     )
     proc = run_example(
-        "torchrl_pettingzoo.py", "--iterations", "1", "--frames", "100", *TINY_CROWD,
-        "--out", str(tmp_path),
-    )  # fmt: skip
+        "torchrl_pettingzoo.py",
+        "--smoke",
+        "--out",
+        str(tmp_path),
+    )
     summary = json.loads((tmp_path / "results.json").read_text())
     assert len(summary["history"]) == 1
     assert np.isfinite(summary["history"][0]["mean_reward_per_agent_step"])
