@@ -105,3 +105,16 @@ def test_goal_seed_default_is_the_cards_seed() -> None:
     assert seed_action.default == documented == VALIDATION_SEED
     (readme,) = quoted(r"--goals sampler # NSP with our 20 goals \(--goal-seed (\d+)\)", README)
     assert readme == VALIDATION_SEED
+
+
+def test_ci_runs_the_readme_commands_verbatim() -> None:
+    """.ci/run follows the README: its test command and every line of the RLlib recipe."""
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    blocks = re.findall(r"```bash\n(.*?)```", README, flags=re.S)
+    tests = next(b for b in blocks if "python -m pytest -q\n" in b).strip()
+    rllib = next(b for b in blocks if ".venv-rllib" in b).strip().splitlines()
+    assert tests in ci
+    start = ci.index(rllib[0])
+    assert ci[start : start + len(rllib)] == rllib
+    # From inside a virtualenv: one is created and activated before the README's commands.
+    assert ci.index('. "$ci/venv/bin/activate"') < ci.index(tests) < start
