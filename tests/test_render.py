@@ -15,12 +15,14 @@ import torch
 import nsp_env.render.video as video
 from nsp_env.render import (
     FORCE_COLOURS,
+    LEARNED_COLOUR,
     HumanViewer,
     agent_colours,
     render_frame,
     save_image,
     write_video,
 )
+from nsp_env.render.draw import OUTLINE_COLOUR, VELOCITY_COLOUR
 from nsp_env.scenes.scene import LabelSpec, Scene, Terrain
 
 FREE_RGB = (212, 204, 188)
@@ -57,10 +59,14 @@ def _pixel(img: np.ndarray, x: float, y: float, s: float) -> np.ndarray:
 # -- render_frame ------------------------------------------------------------------------------
 def test_frame_type_and_size(scene: Scene) -> None:
     pos = np.array([[150.0, 100.0]])
-    img = render_frame(scene, pos)
+    img = render_frame(scene, pos, legend="none")
     assert img.dtype == np.uint8 and img.shape == (200, 300, 3)
-    assert render_frame(scene, pos, scale=2.0).shape == (400, 600, 3)
-    assert render_frame(scene, pos, max_size=150).shape == (100, 150, 3)
+    assert render_frame(scene, pos, scale=2.0, legend="none").shape == (400, 600, 3)
+    assert render_frame(scene, pos, max_size=150, legend="none").shape == (100, 150, 3)
+    # The default legend strip goes below the map: same width, the map rows unchanged.
+    with_legend = render_frame(scene, pos)
+    assert with_legend.shape[1] == 300 and with_legend.shape[0] > 200
+    np.testing.assert_array_equal(with_legend[:200], img)
     # Empty crowd: just the map, in its label colours.
     empty = render_frame(scene, np.zeros((0, 2)))
     assert _close(empty[100, 100], FREE_RGB, 0) and _close(empty[1, 1], WALL_RGB, 0)
@@ -115,8 +121,8 @@ def test_dead_agents_not_drawn(scene: Scene) -> None:
     assert _close(_pixel(img, 100, 100, 1), FREE_RGB, 0)
     # The living agent keeps its index's colour whoever else is dead.
     assert _close(_pixel(img, 200 - 10, 120, 1), tuple(agent_colours(2)[1]))
-    none = render_frame(scene, pos, alive=np.zeros(2, bool), **kw)
-    np.testing.assert_array_equal(none, render_frame(scene, np.zeros((0, 2))))
+    none = render_frame(scene, pos, alive=np.zeros(2, bool), legend="none", **kw)
+    np.testing.assert_array_equal(none, render_frame(scene, np.zeros((0, 2)), legend="none"))
     # Unknown goals and NaN arrows are skipped, not drawn to the origin.
     bad = render_frame(
         scene,
@@ -124,14 +130,21 @@ def test_dead_agents_not_drawn(scene: Scene) -> None:
         goal=np.full((1, 2), np.nan),
         velocity=np.full((1, 2), np.nan),
         forces={"goal": np.full((1, 2), np.nan)},
+        legend="none",
     )
     alone = render_frame(
-        scene, pos[:1], velocity=np.zeros((1, 2)), forces={"goal": np.zeros((1, 2))}
+        scene,
+        pos[:1],
+        velocity=np.zeros((1, 2)),
+        forces={"goal": np.zeros((1, 2))},
+        legend="none",
     )
     np.testing.assert_array_equal(bad, alone)
     # A non-finite position counts as dead rather than crashing the renderer.
-    nan = render_frame(scene, np.array([[np.nan, np.nan]]), velocity=np.zeros((1, 2)))
-    np.testing.assert_array_equal(nan, render_frame(scene, np.zeros((0, 2))))
+    nan = render_frame(
+        scene, np.array([[np.nan, np.nan]]), velocity=np.zeros((1, 2)), legend="none"
+    )
+    np.testing.assert_array_equal(nan, render_frame(scene, np.zeros((0, 2)), legend="none"))
 
 
 def test_colliding_learned_goal_trail_text(scene: Scene) -> None:
@@ -147,10 +160,84 @@ def test_colliding_learned_goal_trail_text(scene: Scene) -> None:
         text="step 3",
     )
     assert _close(_pixel(img, 80 - 15, 100, 1), (235, 30, 30), 40)  # red outline
-    assert _close(_pixel(img, 200 - 11, 100, 1), (255, 255, 255), 30)  # learned ring
+    # Learned: a magenta ring outside the disc (r + 1.5 ring widths) and a pointer above it.
+    assert _close(_pixel(img, 200 - 18, 100, 1), LEARNED_COLOUR, 40)
+    assert _count(img[60:82, 190:211], LEARNED_COLOUR, 40) > 15  # the pointer
+    assert _close(_pixel(img, 200, 100, 1), tuple(agent_colours(2)[1]))  # the disc stays
     assert _close(_pixel(img, 80, 170, 1), tuple(agent_colours(2)[0]), 30)  # goal cross
-    box = img[:30, :60]  # text box, top-left: darkened, with white letters
-    assert img[6, 6].max() < 110 and _count(box, (255, 255, 255), 40) > 10
+    # No agent-to-goal lines by default: the floor between agent 0 and its goal is clear.
+    assert _close(_pixel(img, 80, 140, 1), FREE_RGB, 0)
+    lines = render_frame(scene, pos, goal=np.array([[80.0, 170.0], [200.0, 30.0]]), goal_lines=True)
+    assert not _close(_pixel(lines, 80, 140, 1), FREE_RGB, 0)
+    strip = img[200:]  # the caption goes in the legend strip, in dark letters
+    assert _count(strip[:25, :60], (20, 20, 20), 60) > 10
+    boxed = render_frame(scene, pos, text="step 3", legend="none")
+    box = boxed[:30, :60]  # without the strip: a dark box top-left, with white letters
+    assert boxed[6, 6].max() < 110 and _count(box, (255, 255, 255), 40) > 10
+
+
+def test_legend_strip_below_the_map_on_every_frame(scene: Scene) -> None:
+    """Frame 0 (no forces yet) and a later frame both carry the legend, outside the map: the
+    map rows are exactly the legend-free frame, the strip holds every force colour."""
+    pos = np.array([[100.0, 100.0], [200.0, 120.0]])
+    kw = dict(velocity=np.full((2, 2), 20.0), goal=np.array([[60.0, 60.0], [250.0, 150.0]]))
+    forces = {k: np.full((2, 2), 30.0) for k in FORCE_COLOURS}
+    for frame_forces in (None, forces):
+        img = render_frame(scene, pos, forces=frame_forces, text="t = 0.0 s", **kw)
+        bare = render_frame(scene, pos, forces=frame_forces, legend="none", **kw)
+        assert img.shape[0] > bare.shape[0] == 200 and img.shape[1] == bare.shape[1]
+        np.testing.assert_array_equal(img[:200], bare)  # nothing drawn over the map
+        strip = img[200:]
+        for colour in (*FORCE_COLOURS.values(), VELOCITY_COLOUR):
+            assert _count(strip, colour, 20) > 5, colour
+    # Frame 0 and later frames have the same size, as a video needs.
+    assert render_frame(scene, pos, text="a", **kw).shape == img.shape
+
+
+def test_discs_drawn_above_arrows_in_a_crowd(scene: Scene) -> None:
+    """Arrows through a neighbour never hide it: every disc keeps its own colour over most of
+    its area, at 5 px of radius as in the plaza video."""
+    pos = np.stack([np.linspace(40.0, 260.0, 12), np.full(12, 100.0)], axis=1)
+    big = np.tile([[400.0, 0.0]], (12, 1))  # every arrow points through the next agents
+    forces = {k: big for k in FORCE_COLOURS}
+    r = 5.0
+    img = render_frame(scene, pos, velocity=big, forces=forces, radius_px=r, legend="none")
+    colours = agent_colours(12)
+    yy, xx = np.mgrid[:200, :300]
+    for i, (x, y) in enumerate(pos):
+        inside = (xx + 0.5 - x) ** 2 + (yy + 0.5 - y) ** 2 < (0.6 * r) ** 2
+        own = (np.abs(img[inside].astype(int) - colours[i]).max(axis=-1) <= 12).mean()
+        assert own > 0.9, (i, own)
+
+
+def test_arrow_lengths_in_disc_radii(scene: Scene) -> None:
+    """A 1.3 m/s velocity is 3 radii long (its end dot there), a huge one capped at 6."""
+    x, y, r = 100.0, 100.0, 10.0
+    walk = 1.3 / scene.metres_per_pixel  # px/s
+    img = render_frame(
+        scene, np.array([[x, y]]), velocity=np.array([[walk, 0.0]]), radius_px=r, legend="none"
+    )
+    assert _close(_pixel(img, x + 3 * r, y, 1), VELOCITY_COLOUR, 30)
+    assert _close(_pixel(img, x + 3 * r + 6, y, 1), FREE_RGB, 0)
+    fast = render_frame(
+        scene, np.array([[x, y]]), velocity=np.array([[50 * walk, 0.0]]), radius_px=r
+    )
+    assert _close(_pixel(fast, x + 6 * r, y, 1), VELOCITY_COLOUR, 30)
+    assert _close(_pixel(fast, x + 6 * r + 6, y, 1), FREE_RGB, 0)
+    # The absolute scale stays available: v * 1 s.
+    absolute = render_frame(
+        scene, np.array([[x, y]]), velocity=np.array([[walk, 0.0]]), velocity_arrow_s=1.0
+    )
+    assert _close(_pixel(absolute, x + walk, y, 1), VELOCITY_COLOUR, 30)
+    with pytest.raises(ValueError, match="arrow_radii"):
+        render_frame(scene, np.array([[x, y]]), arrow_radii=0.0)
+    with pytest.raises(ValueError, match="legend"):
+        render_frame(scene, np.array([[x, y]]), legend="corner")
+
+
+def test_environment_force_unlike_velocity() -> None:
+    env, vel = np.asarray(FORCE_COLOURS["environment"]), np.asarray(VELOCITY_COLOUR)
+    assert np.abs(env - vel).max() > 100 and np.abs(env - np.asarray(OUTLINE_COLOUR)).max() > 100
 
 
 def test_background_image_is_used(scene: Scene) -> None:

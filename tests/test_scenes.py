@@ -308,6 +308,35 @@ def test_custom_scene_background_and_colour_png(tmp_path: Path) -> None:
     assert scene.agent_radius_px == 15.0  # the SDD default for the default "sdd" set
 
 
+def test_custom_labels_without_colour_differ_by_name_and_shade(tmp_path: Path) -> None:
+    """Roads unlike walkways and trees unlike buildings on a user's map; two unnamed labels of
+    one terrain in different shades; an explicit colour wins."""
+    labels = np.full((60, 100), 0, np.uint8)
+    for value in range(1, 8):
+        labels[:, value * 10 : value * 10 + 10] = value
+    _write_map(tmp_path / "hall.png", labels)
+    table = {
+        0: {"name": "walkway", "terrain": "free"},
+        1: {"name": "service road", "terrain": "free"},
+        2: {"name": "tree", "terrain": "obstacle"},
+        3: {"name": "building", "terrain": "obstacle"},
+        4: "obstacle",
+        5: "obstacle",
+        6: {"name": "Grass_Lawn", "terrain": "weak"},
+        7: {"name": "road", "terrain": "free", "colour": [1, 2, 3]},
+    }
+    scene = load_custom_scene(_custom(tmp_path, labels=table))
+    colour = {v: spec.colour for v, spec in scene.label_specs.items()}
+    assert colour[0] == SDD_LABELS[1].colour and colour[1] == SDD_LABELS[2].colour  # SDD's
+    assert colour[2] == SDD_LABELS[5].colour and colour[3] == SDD_LABELS[3].colour
+    assert colour[4] != colour[5] and colour[6] == SDD_LABELS[4].colour
+    assert colour[7] == (1, 2, 3)
+    assert len({colour[v] for v in range(7)}) == 7
+    # The rendered map shows them: one colour per stripe.
+    rgb = scene.colour_map()
+    assert [tuple(rgb[30, v * 10 + 5]) for v in range(8)] == [colour[v] for v in range(8)]
+
+
 def _expect_error(path: Path, *fragments: str) -> None:
     with pytest.raises(SceneError) as info:
         load_custom_scene(path)

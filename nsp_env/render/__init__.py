@@ -1,6 +1,6 @@
 """Rendering: crowd frames on their scene, videos, and a live viewer for render_mode="human"."""
 
-from nsp_env.render.draw import FORCE_COLOURS, agent_colours, render_frame
+from nsp_env.render.draw import FORCE_COLOURS, LEARNED_COLOUR, agent_colours, render_frame
 from nsp_env.render.video import DEFAULT_FPS, VideoWriterError, save_image, write_video
 from nsp_env.render.viewer import FrameOutput, HumanViewer
 
@@ -17,6 +17,7 @@ def __getattr__(name: str):
 __all__ = [
     "DEFAULT_FPS",
     "FORCE_COLOURS",
+    "LEARNED_COLOUR",
     "FrameOutput",
     "HumanViewer",
     "VideoWriterError",

@@ -1,9 +1,13 @@
 """Draw one frame of a crowd on its scene: a pure function of the state, returning RGB pixels.
 
 Everything is drawn at the *output* resolution (coordinates are scaled, then drawn anti-aliased
-with sub-pixel precision), so discs and arrows stay crisp however much the map is shrunk. Colours
-follow the NSP-SFM paper's figures: goal force yellow, pedestrian (collision) force light blue,
-environment force black.
+with sub-pixel precision), so discs and arrows stay crisp however much the map is shrunk. Goal
+force yellow and pedestrian (collision) force light blue as in the NSP-SFM paper's figures; the
+environment force purple (the paper's black read like the velocity at a few pixels). Forces are
+arrows, the velocity a headless line ending in a dot. By default arrow lengths are in disc
+radii (a 1.3 m/s walker's velocity and a 1 m/s^2 force are 3 radii long, capped at 6) and discs
+are drawn above arrows, so a crowd stays readable at any zoom; the legend sits in a strip below
+the map on every frame.
 """
 
 from __future__ import annotations
@@ -24,14 +28,23 @@ RGB = tuple[int, int, int]
 FORCE_COLOURS: dict[str, RGB] = {
     "goal": (255, 214, 0),
     "pedestrian": (110, 200, 255),
-    "environment": (0, 0, 0),
+    "environment": (150, 60, 220),
 }
 #: Colours for force names not in `FORCE_COLOURS` (e.g. a "total" force), in order of appearance.
 _EXTRA_FORCE_COLOURS: tuple[RGB, ...] = ((236, 64, 200), (255, 140, 0), (120, 255, 120))
 VELOCITY_COLOUR: RGB = (255, 255, 255)
 COLLISION_COLOUR: RGB = (235, 30, 30)
 OUTLINE_COLOUR: RGB = (25, 25, 25)
-LEARNED_COLOUR: RGB = (255, 255, 255)
+#: Ring and pointer around agents driven by a learned policy (CrowdNav's controlled agent): a
+#: colour no map or agent palette uses.
+LEARNED_COLOUR: RGB = (255, 0, 255)
+#: Background of the legend strip below the map.
+LEGEND_STRIP_COLOUR: RGB = (245, 245, 245)
+
+#: Reference magnitudes of the disc-scaled arrows: an arrow of this size is ``arrow_radii`` disc
+#: radii long. 1.3 m/s is the crowd's mean preferred speed (`SpawnConfig.preferred_speed_mps`).
+VELOCITY_REFERENCE_MPS = 1.3
+FORCE_REFERENCE_MPS2 = 1.0
 
 #: Weight of the label colours blended over a reference background image, by terrain: enough to
 #: tint walkable ground lightly and keep obstacles clearly visible.
@@ -205,33 +218,136 @@ def _dark_box(img: np.ndarray, x: int, y: int, w: int, h: int, alpha: float = 0.
     roi[:] = (roi.astype(np.float32) * (1.0 - alpha) + 18.0 * alpha).astype(np.uint8)
 
 
-def _legend(
-    img: np.ndarray, entries: list[tuple[str, RGB, RGB]], font_scale: float, thickness: int
-) -> None:
-    """Force-colour legend in the top-right corner: a short arrow and a name per entry."""
+def _legend_entries(
+    forces: list[tuple[str, RGB, RGB]], learned: bool, velocity: bool, goals: bool
+) -> list[tuple[str, str, RGB, RGB]]:
+    """``(kind, name, colour, halo)`` of every legend entry: what each mark on the map means."""
+    entries = [("disc", "pedestrian", (120, 170, 230), OUTLINE_COLOUR)]
+    entries.append(("ring", "in contact", COLLISION_COLOUR, COLLISION_COLOUR))
+    if learned:
+        entries.append(("learned", "learned / controlled", LEARNED_COLOUR, OUTLINE_COLOUR))
+    if goals:
+        entries.append(("cross", "goal", (90, 90, 90), OUTLINE_COLOUR))
+    if velocity:
+        entries.append(("line", "velocity", VELOCITY_COLOUR, OUTLINE_COLOUR))
+    entries += [("arrow", f"{name} force", colour, halo) for name, colour, halo in forces]
+    return entries
+
+
+def _legend_strip(
+    width: int,
+    text: str | None,
+    entries: list[tuple[str, str, RGB, RGB]],
+    font_scale: float,
+    thickness: int,
+) -> np.ndarray:
+    """The strip drawn below the map: the caption, then one symbol and name per entry, wrapped
+    into rows. Its height depends only on the width, the caption and the entries, so every
+    frame of a video has the same size."""
     th = max(1, round(font_scale * 2))
-    pad = max(3, round(8 * font_scale))
-    arrow_len = max(16, round(36 * font_scale))
-    sizes = [cv2.getTextSize(name, _FONT, font_scale, th) for name, _, _ in entries]
-    line_h = max(sz[0][1] + sz[1] for sz in sizes) + max(3, round(8 * font_scale))
-    box_w = pad * 4 + arrow_len + max(sz[0][0] for sz in sizes)
-    box_h = line_h * len(entries) + pad
-    x = img.shape[1] - box_w - pad
-    y = pad
-    # A light box: the black environment arrow must stay readable in it.
-    x0, y0 = max(0, x), y
-    roi = img[y0 : min(img.shape[0], y + box_h), x0 : min(img.shape[1], x + box_w)]
-    roi[:] = (roi.astype(np.float32) * 0.25 + 236.0 * 0.75).astype(np.uint8)
-    cv2.rectangle(img, (x0, y0), (x + box_w - 1, y + box_h - 1), (90, 90, 90), 1, _AA)
-    for i, ((name, colour, halo), sz) in enumerate(zip(entries, sizes, strict=True)):
-        cy = y + pad // 2 + i * line_h + line_h // 2
-        p0 = [(x + pad) * _ONE, cy * _ONE]
-        p1 = [(x + pad + arrow_len) * _ONE, cy * _ONE]
-        _arrow(img, p0, p1, colour, halo, thickness, tip_px=max(5.0, arrow_len * 0.3))
-        ty = cy + sz[0][1] // 2
-        cv2.putText(
-            img, name, (x + 3 * pad + arrow_len, ty), _FONT, font_scale, (20, 20, 20), th, _AA
-        )
+    pad = max(4, round(10 * font_scale))
+    symbol = max(18, round(40 * font_scale))
+    (_, text_h), base = cv2.getTextSize("Ag", _FONT, font_scale, th)
+    line_h = text_h + base + pad
+    items = []  # (x, row, entry)
+    x, row = pad, 0
+    if text:
+        row = 1 + text.count("\n")
+    for entry in entries:
+        w = symbol + pad + cv2.getTextSize(entry[1], _FONT, font_scale, th)[0][0]
+        if x > pad and x + w > width - pad:
+            x, row = pad, row + 1
+        items.append((x, row, entry))
+        x += w + 2 * pad
+    rows = row + 1
+    strip = np.empty((rows * line_h + pad, width, 3), dtype=np.uint8)
+    strip[:] = LEGEND_STRIP_COLOUR
+    cv2.line(strip, (0, 0), (width - 1, 0), (90, 90, 90), 1, _AA)
+    for k, line in enumerate((text or "").split("\n") if text else []):
+        y = pad // 2 + k * line_h + text_h + pad // 2
+        cv2.putText(strip, line, (pad, y), _FONT, font_scale, (20, 20, 20), th, _AA)
+    r = max(3, round(symbol * 0.18))
+    for x, row, (kind, name, colour, halo) in items:
+        cy = pad // 2 + row * line_h + line_h // 2
+        c = [(x + symbol // 2) * _ONE, cy * _ONE]
+        if kind == "disc":
+            cv2.circle(strip, c, r * _ONE, colour, -1, _AA, _SHIFT)
+            cv2.circle(strip, c, r * _ONE, halo, 1, _AA, _SHIFT)
+        elif kind == "ring":
+            cv2.circle(strip, c, r * _ONE, colour, 2, _AA, _SHIFT)
+        elif kind == "learned":
+            _learned_marker(strip, c, float(r), thickness=max(2, r // 2))
+        elif kind == "cross":
+            _cross(strip, c, round(r * _ONE), colour, 1)
+        else:
+            p0 = [x * _ONE, cy * _ONE]
+            p1 = [(x + symbol) * _ONE, cy * _ONE]
+            if kind == "line":
+                _velocity_line(strip, p0, p1, colour, halo, thickness)
+            else:
+                _arrow(strip, p0, p1, colour, halo, thickness, tip_px=max(5.0, symbol * 0.3))
+        ty = cy + text_h // 2
+        cv2.putText(strip, name, (x + symbol + pad, ty), _FONT, font_scale, (20, 20, 20), th, _AA)
+    return strip
+
+
+def _cross(img: np.ndarray, c: list[int], arm: int, colour: RGB, lw: int) -> None:
+    """A thin x centred on ``c`` (fixed point), arms ``arm`` fixed-point units long."""
+    gx, gy = c
+    cv2.line(img, [gx - arm, gy - arm], [gx + arm, gy + arm], colour, lw, _AA, _SHIFT)
+    cv2.line(img, [gx - arm, gy + arm], [gx + arm, gy - arm], colour, lw, _AA, _SHIFT)
+
+
+def _velocity_line(
+    img: np.ndarray, p0: list[int], p1: list[int], colour: RGB, halo: RGB, thickness: int
+) -> None:
+    """The velocity: a headless line ending in a dot (forces are arrows), with a halo."""
+    if math.hypot(p1[0] - p0[0], p1[1] - p0[1]) < _ONE:
+        return
+    dot = max(2, thickness + 1) * _ONE
+    cv2.line(img, p0, p1, halo, thickness + 2, _AA, _SHIFT)
+    cv2.circle(img, p1, dot + _ONE, halo, -1, _AA, _SHIFT)
+    cv2.line(img, p0, p1, colour, thickness, _AA, _SHIFT)
+    cv2.circle(img, p1, dot, colour, -1, _AA, _SHIFT)
+
+
+def _learned_marker(img: np.ndarray, c: list[int], r_out: float, thickness: int) -> None:
+    """A bright ring around a disc of radius ``r_out`` output px plus a pointer above it."""
+    ring_r = r_out + 1.5 * thickness
+    cv2.circle(img, c, round(ring_r * _ONE), OUTLINE_COLOUR, thickness + 2, _AA, _SHIFT)
+    cv2.circle(img, c, round(ring_r * _ONE), LEARNED_COLOUR, thickness, _AA, _SHIFT)
+    # A downward triangle above the ring: findable even where discs overlap.
+    size = 3.0 * thickness + 2.0
+    apex_y = c[1] / _ONE - ring_r - thickness - 1.0
+    cx = c[0] / _ONE
+    tri = np.array(
+        [[cx, apex_y], [cx - size, apex_y - 1.6 * size], [cx + size, apex_y - 1.6 * size]]
+    )
+    pts = np.rint(tri * _ONE).astype(np.int32)[None]
+    cv2.fillPoly(img, pts, LEARNED_COLOUR, _AA, _SHIFT)
+    cv2.polylines(img, pts, True, OUTLINE_COLOUR, 1, _AA, _SHIFT)
+
+
+def _arrow_tips(
+    pos: np.ndarray,
+    vec: np.ndarray,
+    radius: np.ndarray,
+    absolute_s: float | None,
+    reference: float,
+    metres_per_pixel: float,
+    arrow_radii: float,
+    max_arrow_radii: float,
+) -> np.ndarray:
+    """``[N, 2]`` arrow tips, map px: ``pos + vec * absolute_s`` when given, else disc-scaled
+    (a ``reference``-sized vector, in m/s or m/s^2, is ``arrow_radii`` radii long, capped at
+    ``max_arrow_radii``)."""
+    vec = np.nan_to_num(vec)
+    if absolute_s is not None:
+        return pos + vec * absolute_s
+    norm = np.linalg.norm(vec, axis=1, keepdims=True)
+    radii = np.minimum(norm * metres_per_pixel / reference * arrow_radii, max_arrow_radii)
+    unit = np.divide(vec, norm, out=np.zeros_like(vec), where=norm > 0)
+    return pos + unit * radii * radius[:, None]
 
 
 def render_frame(
@@ -247,34 +363,58 @@ def render_frame(
     learned: np.ndarray | None = None,
     scale: float | None = None,
     max_size: int = 960,
-    force_arrow_s2: float = 0.4**2 * 4,
-    velocity_arrow_s: float = 1.0,
+    force_arrow_s2: float | None = None,
+    velocity_arrow_s: float | None = None,
+    arrow_radii: float = 3.0,
+    max_arrow_radii: float = 6.0,
+    goal_lines: bool = False,
+    legend: str = "below",
     background: bool = True,
     text: str | None = None,
     trail: np.ndarray | None = None,
 ) -> np.ndarray:
     """Render the crowd on its scene as an RGB ``uint8`` image ``[h, w, 3]``.
 
+    Layers, bottom to top: map, goal crosses (and goal lines), trails, velocity lines, force
+    arrows, discs, contact outlines, learned-agent rings; then the legend strip below the map.
+
     Args:
         scene: the map (label colours, or its reference ``background`` image lightly tinted by
             the label colours when ``background`` is True).
         position: ``[N, 2]`` agent positions, px (x = column, y = row). Torch tensors accepted.
-        velocity: ``[N, 2]`` px/s; drawn as white arrows ``v * velocity_arrow_s`` px long.
-        goal: ``[N, 2]`` px; a cross in the agent's colour and a faint line to it.
+        velocity: ``[N, 2]`` px/s; a white headless line ending in a dot.
+        goal: ``[N, 2]`` px; a small thin cross in the agent's colour.
         alive: ``[N]`` bool; dead agents (and their goals, arrows, trails) are not drawn.
         radius_px: disc radius, a scalar or ``[N]`` (default ``scene.agent_radius_px``).
         forces: name -> ``[N, 2]`` accelerations, px/s^2; "goal" yellow, "pedestrian" light
-            blue, "environment" black (other names get extra colours), ``F * force_arrow_s2`` px.
+            blue, "environment" purple (other names get extra colours), as arrows.
         colliding: ``[N]`` bool; outlined red.
-        learned: ``[N]`` bool; agents driven by a learned policy, marked with a thick white
-            ring inside the disc.
+        learned: ``[N]`` bool; agents driven by a learned policy (CrowdNav's controlled agent),
+            marked with a thick magenta ring around the disc and a pointer above it, both
+            scaled to the output size.
         scale: output pixels per map pixel; default fits the larger side into ``max_size``
             (never enlarging).
-        text: drawn top-left in a dark box (``\\n`` separates lines; ASCII only).
+        force_arrow_s2, velocity_arrow_s: absolute arrow scales, ``F * force_arrow_s2`` and
+            ``v * velocity_arrow_s`` map px; None (default): lengths in disc radii, see
+            ``arrow_radii``.
+        arrow_radii: length, in disc radii, of a 1.3 m/s velocity and of a 1 m/s^2 force
+            (`VELOCITY_REFERENCE_MPS`, `FORCE_REFERENCE_MPS2`); longer ones are capped at
+            ``max_arrow_radii``.
+        goal_lines: also draw a faint line from each agent to its goal (off by default: with
+            a fresh crowd they cross the whole map).
+        legend: "below" (default): a strip under the map with the caption ``text`` and what
+            every mark means, on every frame (the image is taller than the map); "none": no
+            strip, ``text`` drawn top-left on the map.
+        text: the caption (``\\n`` separates lines; ASCII only).
         trail: ``[T, N, 2]`` past positions, px, drawn as thin faint polylines (NaN = no data).
     """
     if not isinstance(scene, Scene):
         raise ValueError(f"scene must be a Scene, got {type(scene).__name__}")
+    if legend not in ("below", "none"):
+        raise ValueError(f"legend must be 'below' or 'none', got {legend!r}")
+    for name, value in (("arrow_radii", arrow_radii), ("max_arrow_radii", max_arrow_radii)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number of disc radii, got {value}")
     pos = _to_numpy(position, "position")
     if pos.ndim != 2 or pos.shape[1] != 2:
         raise ValueError(f"position must have shape [N, 2] (N agents, x/y px), got {pos.shape}")
@@ -304,6 +444,7 @@ def render_frame(
     out_w, out_h, s = _output_size(scene, scale, max_size)
     sx, sy = out_w / scene.width, out_h / scene.height
     img = _base_image(scene, out_w, out_h, background)
+    mpp = scene.metres_per_pixel
 
     idx = np.flatnonzero(alive_m)
     # Agents whose goal is unknown (NaN) get no cross or line rather than one to the origin.
@@ -318,11 +459,17 @@ def render_frame(
     centre = _fixed(pos, sx, sy)
     r_fixed = np.rint(r_out * _ONE).astype(np.int64).tolist()
 
+    # Goal crosses first and thin, in the agent's colour without an outline: subtle markers
+    # under everything else.
+    if goal_xy is not None:
+        goal_fixed = _fixed(goal_xy, sx, sy)
+        arm = round(max(2.5, 0.4 * typical_r) * _ONE)
+        for i in goal_idx:
+            _cross(img, goal_fixed[i], arm, colours[i], 1)
     # Faint layers (goal lines fainter than trails), each blended once so they never hide the
     # agents and cost one full-image blend however many agents there are.
-    if goal_xy is not None and goal_idx.size:
+    if goal_lines and goal_xy is not None and goal_idx.size:
         overlay = img.copy()
-        goal_fixed = _fixed(goal_xy, sx, sy)
         for i in goal_idx:
             cv2.line(overlay, centre[i], goal_fixed[i], colours[i], 1, _AA, _SHIFT)
         cv2.addWeighted(overlay, GOAL_LINE_ALPHA, img, 1.0 - GOAL_LINE_ALPHA, 0.0, dst=img)
@@ -344,57 +491,53 @@ def render_frame(
                 cv2.polylines(overlay, runs, False, colours[i], lw, _AA, _SHIFT)
         cv2.addWeighted(overlay, TRAIL_ALPHA, img, 1.0 - TRAIL_ALPHA, 0.0, dst=img)
 
-    if goal_xy is not None:
-        goal_fixed = _fixed(goal_xy, sx, sy)
-        arm = round(max(3.0, 0.45 * typical_r) * _ONE)
-        for i in goal_idx:
-            gx, gy = goal_fixed[i]
-            for a, b in (
-                ([gx - arm, gy - arm], [gx + arm, gy + arm]),
-                ([gx - arm, gy + arm], [gx + arm, gy - arm]),
-            ):
-                cv2.line(img, a, b, OUTLINE_COLOUR, lw + 2, _AA, _SHIFT)
-                cv2.line(img, a, b, colours[i], lw, _AA, _SHIFT)
+    def tips(vec: np.ndarray, absolute_s: float | None, reference: float) -> list[list[int]]:
+        xy = _arrow_tips(pos, vec, radius, absolute_s, reference, mpp, arrow_radii, max_arrow_radii)
+        return _fixed(xy, sx, sy)
 
-    # Discs at their true radius: the outline (red when colliding) is centred on it, and the
-    # learned ring lies inside, so the drawn body matches the one used for contacts.
+    if vel is not None:
+        vel_tips = tips(vel, velocity_arrow_s, VELOCITY_REFERENCE_MPS)
+        for i in idx:
+            _velocity_line(img, centre[i], vel_tips[i], VELOCITY_COLOUR, OUTLINE_COLOUR, lw)
+
+    force_legend: list[tuple[str, RGB, RGB]] = []
+    extra = iter(_EXTRA_FORCE_COLOURS * (1 + len(force_items)))
+    # The three NSP forces are always in the legend (frame 0 has no forces yet), extras as drawn.
+    drawn = {name: f for name, f in force_items}
+    for name in [*FORCE_COLOURS, *(k for k in drawn if k not in FORCE_COLOURS)]:
+        colour = FORCE_COLOURS.get(name) or next(extra)
+        # Dark arrows get a white halo, light ones a dark halo: readable on any map colour.
+        halo = (255, 255, 255) if sum(colour) < 450 else OUTLINE_COLOUR
+        force_legend.append((name, colour, halo))
+        if name in drawn:
+            force_tips = tips(drawn[name], force_arrow_s2, FORCE_REFERENCE_MPS2)
+            for i in idx:
+                _arrow(img, centre[i], force_tips[i], colour, halo, arrow_lw, tip_px)
+
+    # Discs at their true radius, above the arrows: the outline (red when colliding) is centred
+    # on it, so the drawn body matches the one used for contacts.
     disc_lw = np.clip(np.rint(r_out / 8.0), 1, 3).astype(np.int64).tolist()
     for i in idx:
         c, r, t = centre[i], r_fixed[i], disc_lw[i]
         cv2.circle(img, c, r, colours[i], -1, _AA, _SHIFT)
-        if learned_m[i]:
-            # A thick white ring just inside the outline; the fill stays visible at the centre.
-            ring = max(2, round(r_out[i] * 0.3))
-            ring_r = r - (t * _ONE) // 2 - (ring * _ONE) // 2
-            if ring_r > _ONE:
-                cv2.circle(img, c, ring_r, LEARNED_COLOUR, ring, _AA, _SHIFT)
         if colliding_m[i]:
             cv2.circle(img, c, r, COLLISION_COLOUR, max(2, t + 1), _AA, _SHIFT)
         else:
             cv2.circle(img, c, r, OUTLINE_COLOUR, t, _AA, _SHIFT)
-
-    if vel is not None:
-        tips = _fixed(pos + np.nan_to_num(vel) * velocity_arrow_s, sx, sy)
-        for i in idx:
-            _arrow(img, centre[i], tips[i], VELOCITY_COLOUR, OUTLINE_COLOUR, arrow_lw, tip_px)
-
-    legend: list[tuple[str, RGB, RGB]] = []
-    extra = iter(_EXTRA_FORCE_COLOURS * (1 + len(force_items)))
-    for name, f in force_items:
-        colour = FORCE_COLOURS.get(name) or next(extra)
-        # Black arrows get a white halo, light ones a dark halo: readable on any map colour.
-        halo = (255, 255, 255) if sum(colour) < 200 else OUTLINE_COLOUR
-        legend.append((name, colour, halo))
-        tips = _fixed(pos + np.nan_to_num(f) * force_arrow_s2, sx, sy)
-        for i in idx:
-            _arrow(img, centre[i], tips[i], colour, halo, arrow_lw, tip_px)
+    # Learned agents last, scaled to the output (not the disc) so they stay findable when the
+    # discs are a few pixels wide.
+    ring = max(2, round(max(out_w, out_h) / 320))
+    for i in np.flatnonzero(learned_m & alive_m):
+        _learned_marker(img, centre[i], float(r_out[i]), ring)
 
     font_scale = float(np.clip(max(out_w, out_h) / 1500.0, 0.35, 0.7))
-    pad = max(3, round(8 * font_scale))
-    if text:
-        _text_box(img, text.split("\n"), pad, pad, font_scale)
-    if legend:
-        if vel is not None:
-            legend.append(("velocity", VELOCITY_COLOUR, OUTLINE_COLOUR))
-        _legend(img, legend, font_scale, arrow_lw)
-    return img
+    if legend == "none":
+        if text:
+            pad = max(3, round(8 * font_scale))
+            _text_box(img, text.split("\n"), pad, pad, font_scale)
+        return img
+    entries = _legend_entries(
+        force_legend, bool(learned_m.any()), velocity is not None, goal is not None
+    )
+    strip = _legend_strip(out_w, text, entries, font_scale, max(2, arrow_lw))
+    return np.ascontiguousarray(np.concatenate([img, strip], axis=0))

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 import yaml
 
+from nsp_env.scenes.palette import TERRAIN_COLOURS, default_label_colours
 from nsp_env.scenes.scene import LabelSpec, Scene, SceneError, Terrain, boundary_band
 
 #: Terrain names accepted in a label table.
@@ -36,12 +37,9 @@ TERRAIN_NAMES: dict[str, Terrain] = {
     "obstacle": Terrain.OBSTACLE,
     "weak": Terrain.WEAK,
 }
-#: Render colour of a label that gives none, by terrain (same palette as the SDD labels).
-DEFAULT_COLOURS: dict[Terrain, tuple[int, int, int]] = {
-    Terrain.FREE: (212, 204, 188),
-    Terrain.OBSTACLE: (150, 84, 64),
-    Terrain.WEAK: (128, 182, 92),
-}
+#: Render colour of a label that gives none and whose name says nothing known, by terrain (the
+#: SDD palette; `nsp_env.scenes.palette` shades further labels of one terrain).
+DEFAULT_COLOURS: dict[Terrain, tuple[int, int, int]] = TERRAIN_COLOURS
 #: Columns of spec table 9.6.
 HYPERPARAMETER_SETS: tuple[str, ...] = ("sdd", "eth", "hotel", "univ", "zara1", "zara2")
 #: Width of the "boundary" spawn/goal band when the file gives no boundary_width_px, metres.
@@ -137,9 +135,10 @@ def _label_specs(raw: Any, err: _Reporter) -> dict[int, LabelSpec]:
             "e.g. labels: {0: {name: floor, terrain: free}}"
         )
     specs: dict[int, LabelSpec] = {}
+    unnamed: dict[int, tuple[str, Terrain]] = {}  # labels without a colour
     for key, entry in raw.items():
         value = _label_value(key, err)
-        if value in specs:
+        if value in specs or value in unnamed:
             raise err(f"labels: pixel value {value} is declared twice")
         if isinstance(entry, str):
             entry = {"terrain": entry}  # shorthand "3: obstacle"
@@ -160,7 +159,10 @@ def _label_specs(raw: Any, err: _Reporter) -> dict[int, LabelSpec]:
         name = entry.get("name", f"label_{value}")
         if not isinstance(name, str) or not name:
             raise err(f"labels: name of value {value} must be a non-empty string")
-        colour = entry.get("colour", entry.get("color", DEFAULT_COLOURS[terrain]))
+        colour = entry.get("colour", entry.get("color"))
+        if colour is None:
+            unnamed[value] = (name, terrain)
+            continue
         if (
             not isinstance(colour, (list, tuple))
             or len(colour) != 3
@@ -169,7 +171,12 @@ def _label_specs(raw: Any, err: _Reporter) -> dict[int, LabelSpec]:
         ):
             raise err(f"labels: colour of value {value} must be [r, g, b] with integers 0..255")
         specs[value] = LabelSpec(value, name, terrain, (colour[0], colour[1], colour[2]))
-    return specs
+    # Labels without a colour: by name (roads unlike walkways, trees unlike buildings), else
+    # by terrain in a shade of their own.
+    for value, colour in default_label_colours(unnamed).items():
+        name, terrain = unnamed[value]
+        specs[value] = LabelSpec(value, name, terrain, colour)
+    return dict(sorted(specs.items()))
 
 
 def _region(raw: Any, key: str, walkable: np.ndarray, band_px: int, err: _Reporter) -> np.ndarray:
