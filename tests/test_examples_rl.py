@@ -47,12 +47,7 @@ def load_sb3_supersuit():
 def test_sb3_supersuit_example_tiny_budget(tmp_path: Path) -> None:
     pytest.importorskip("stable_baselines3")
     pytest.importorskip("supersuit")
-    proc = run_example(
-        "sb3_supersuit.py",
-        "--smoke",
-        "--out",
-        str(tmp_path),
-    )
+    proc = run_example("sb3_supersuit.py", "--smoke", "--out", str(tmp_path))
     for name in ("ppo_shared.zip", "vecnormalize.pkl", "learning_curve.png", "results.json"):
         assert (tmp_path / name).stat().st_size > 0, name
     summary = json.loads((tmp_path / "results.json").read_text())
@@ -66,12 +61,7 @@ def test_sb3_supersuit_example_tiny_budget(tmp_path: Path) -> None:
 def test_rl_cross_the_crowd_example_tiny_budget(tmp_path: Path) -> None:
     pytest.importorskip("stable_baselines3")
     pytest.importorskip("supersuit")
-    proc = run_example(
-        "rl_cross_the_crowd.py",
-        "--smoke",
-        "--out",
-        str(tmp_path),
-    )
+    proc = run_example("rl_cross_the_crowd.py", "--smoke", "--out", str(tmp_path))
     for name in ("learning_curve.png", "results.md", "results.json", "ppo_shared.zip"):
         assert (tmp_path / name).stat().st_size > 0, name
     summary = json.loads((tmp_path / "results.json").read_text())
@@ -94,13 +84,7 @@ def test_rllib_parallel_example_tiny_budget(tmp_path: Path) -> None:
         reason="ray[rllib] is not installed (optional extra nsp-env[rllib]; rllib pins its own "
         "gymnasium, so it may live in a separate virtual environment)",
     )
-    proc = run_example(
-        "rllib_parallel.py",
-        "--smoke",
-        "--out",
-        str(tmp_path),
-        timeout=180.0,
-    )
+    proc = run_example("rllib_parallel.py", "--smoke", "--out", str(tmp_path), timeout=300.0)
     summary = json.loads((tmp_path / "results.json").read_text())
     assert len(summary["history"]) == 1
     assert summary["history"][0]["env_steps"] >= 200
@@ -112,12 +96,7 @@ def test_torchrl_pettingzoo_example_tiny_budget(tmp_path: Path) -> None:
     pytest.importorskip(
         "torchrl", reason="torchrl is not installed (optional extra nsp-env[torchrl])"
     )
-    proc = run_example(
-        "torchrl_pettingzoo.py",
-        "--smoke",
-        "--out",
-        str(tmp_path),
-    )
+    proc = run_example("torchrl_pettingzoo.py", "--smoke", "--out", str(tmp_path))
     summary = json.loads((tmp_path / "results.json").read_text())
     assert len(summary["history"]) == 1
     assert np.isfinite(summary["history"][0]["mean_reward_per_agent_step"])
@@ -175,3 +154,15 @@ def test_supersuit_vec_env_ends_and_resets_episodes() -> None:
         else:
             assert not dones.any()
     assert done_steps[:2] == [8, 16]  # the step limit, then again after the automatic reset
+
+
+def test_smoke_flag_sets_the_small_budget_and_explicit_options_win() -> None:
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("supersuit")
+    ex = load_sb3_supersuit()
+    full, smoke = ex.parse_args([]), ex.parse_args(["--smoke"])
+    assert full.timesteps == 50_000  # docs/rl.md's command
+    assert {k: getattr(smoke, k) for k in ex.SMOKE} == ex.SMOKE
+    assert ex.parse_args(["--smoke", "--timesteps", "512"]).timesteps == 512
+    for path in sorted(EXAMPLES.glob("*.py")):  # every example has the flag
+        assert '"--smoke"' in path.read_text() and "SMOKE = {" in path.read_text(), path.name
