@@ -281,7 +281,7 @@ def _legend_strip(
             _cross(strip, c, round(r * _ONE), colour, 1)
         else:
             p0 = [x * _ONE, cy * _ONE]
-            p1 = [(x + symbol) * _ONE, cy * _ONE]
+            p1 = [(x + symbol - pad // 2) * _ONE, cy * _ONE]  # room for the tip and halo
             if kind == "line":
                 _velocity_line(strip, p0, p1, colour, halo, thickness)
             else:
