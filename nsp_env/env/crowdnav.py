@@ -39,7 +39,9 @@ Info (every step)
     ``episode_min_distance``, ``forces`` (F_goal, F_col, F_env that the crowd model computes
     for the controlled agent this step, m/s^2 - diagnostics: the applied acceleration is the
     action, ``info["acceleration"]``), ``arrived``, ``action_clipped``, ``speed_limited``,
-    ``elapsed`` (s); on the last step ``is_success``; on arrival ``time_to_goal`` (s).
+    ``elapsed`` (s); on the last step ``is_success`` and ``episode_metrics`` (the social
+    navigation metrics of the episode, `nsp_env.metrics.episode.METRIC_NAMES`); on arrival
+    ``time_to_goal`` (s).
 Processes
     built inside a worker process (``gymnasium.vector.AsyncVectorEnv``, SB3's
     ``SubprocVecEnv``), the env sets torch to one intra-op thread: torch's OpenMP pool is not
@@ -67,6 +69,7 @@ from nsp_env.env.config import CrowdConfig
 from nsp_env.env.observation import build_observations
 from nsp_env.env.parallel_env import ActionError, as_action
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
+from nsp_env.metrics.recorder import EpisodeRecorder
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
 
@@ -238,6 +241,7 @@ class CrowdNavEnv(gymnasium.Env):
         self._collision_count = 0
         self._episode_min_distance = math.inf
         self._last_outcome: StepOutcome | None = None
+        self._recorder = EpisodeRecorder(CONTROLLED)  # info["episode_metrics"] at episode end
 
     # -- helpers ---------------------------------------------------------------------------
     @property
@@ -323,6 +327,7 @@ class CrowdNavEnv(gymnasium.Env):
             raise ValueError(f"unknown reset options {unknown}; known: {', '.join(RESET_OPTIONS)}")
         self.sim.reset(seed=seed, **options)
         self._clip_velocity()
+        self._recorder.start(self.sim)
         self._done = False
         self._collision_count = 0
         self._last_outcome = None
@@ -385,8 +390,12 @@ class CrowdNavEnv(gymnasium.Env):
         }
         if arrived:
             info["time_to_goal"] = elapsed
+        self._recorder.record(self.sim, outcome.colliding)
         if self._done:
             info["is_success"] = arrived
+            info["episode_metrics"] = self._recorder.finish(
+                torch.tensor([arrived]), torch.tensor([truncated])
+            )[0]
         obs = self._observation(before if arrived else None)
         if self.render_mode == "human":
             self.render()
