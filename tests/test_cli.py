@@ -14,7 +14,16 @@ import torch
 from nsp_env.cli import main
 from nsp_env.models.checkpoint import load_nsp, read_header
 
-SUBCOMMANDS = ["demo", "scenes", "train", "evaluate", "export", "density", "benchmark"]
+SUBCOMMANDS = [
+    "demo",
+    "scenes",
+    "train",
+    "evaluate",
+    "export",
+    "density",
+    "benchmark",
+    "navbench",
+]
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:

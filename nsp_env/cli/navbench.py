@@ -1,0 +1,124 @@
+"""``nsp-env navbench``: controllers of CrowdNav-v0's agent scored with the social navigation
+metrics over fixed seeds (table, JSON, CSV; mean and 95 % Student t interval)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from nsp_env.cli.arguments import positive_int, seed_value
+
+
+def _names(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of names, got {text!r}")
+    return names
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``nsp-env navbench`` and its options."""
+    p = sub.add_parser(
+        "navbench",
+        help="social navigation benchmark: controllers of CrowdNav-v0 over fixed seeds "
+        "(success, collisions, SPL, personal space, TTC, ...)",
+        description="Evaluate controllers of CrowdNav-v0's agent on the same episodes (fixed "
+        "seeds) of each scene, with the metrics of Francis et al. 2023 (Table 1): success, "
+        "collisions with humans and obstacles, timeout, failure to progress, time to goal, "
+        "path length, SPL (straight-line shortest path), stalled time, speed / acceleration / "
+        "jerk, clearance, personal-space compliance (0.5 m), minimum distance to a human and "
+        "minimum time to collision. Writes navbench.json (settings, every episode, summaries), "
+        "summary.csv, episodes.csv and table.md, and prints the table: means over episodes, "
+        "with 95 %% Student t intervals in the JSON / CSV. Metric definitions: docs/navbench.md.",
+    )
+    p.add_argument(
+        "--controllers",
+        type=_names,
+        default=("p", "orca", "sf25", "nsp", "random"),
+        help="comma-separated: p (P-controller to the goal), random, nsp, nsp:<checkpoint>, "
+        "sf25, sf50, cv, orca, lstm, lstm:<checkpoint>, sb3:<path.zip>, sb3:<algo>:<path.zip> "
+        "or module:callable (callable(observation, env) -> action, m/s^2); "
+        "default p,orca,sf25,nsp,random",
+    )
+    p.add_argument(
+        "--scenes",
+        type=_names,
+        default=("corridor", "plaza"),
+        help="comma-separated scenes: plaza, corridor, crossing, sdd/<video>, eth_ucy/<scene> "
+        "or a YAML file (default corridor,plaza)",
+    )
+    p.add_argument("--episodes", type=positive_int, default=20, help="seeds per cell (default 20)")
+    p.add_argument(
+        "--first-seed", type=seed_value, default=10_000, help="first seed (default 10000)"
+    )
+    p.add_argument(
+        "--n-background", type=positive_int, default=20, help="background pedestrians (default 20)"
+    )
+    p.add_argument(
+        "--background",
+        default=None,
+        help="crowd model of the background: nsp, nsp:<checkpoint>, sf25, sf50 (default nsp "
+        "when its checkpoint is shipped, else sf25; on ETH/UCY maps nsp is the fold's model)",
+    )
+    p.add_argument(
+        "--max-steps", type=positive_int, default=150, help="episode limit, steps of 0.4 s "
+        "(default 150 = 60 s)"
+    )  # fmt: skip
+    p.add_argument("--intervals", action="store_true", help="print the 95 %% intervals too")
+    p.add_argument("--out", type=Path, default=Path("runs/navbench"), help="output folder")
+    p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``nsp-env navbench``; returns the exit code."""
+    from nsp_env.experiments.navbench import (
+        NavbenchSettings,
+        episodes_csv,
+        format_table,
+        json_safe,
+        run_navbench,
+        summary_csv,
+    )
+
+    if args.background is not None and not (
+        args.background in ("nsp", "sf25", "sf50") or args.background.startswith("nsp:")
+    ):
+        raise ValueError(
+            f"argument --background: unknown crowd model {args.background!r}; choose nsp, "
+            "nsp:<checkpoint>, sf25 or sf50"
+        )
+    settings = NavbenchSettings(
+        scenes=args.scenes,
+        controllers=args.controllers,
+        episodes=args.episodes,
+        first_seed=args.first_seed,
+        n_background=args.n_background,
+        background=args.background,
+        max_steps=args.max_steps,
+        data_root=None if args.data is None else str(args.data),
+    )
+    report = run_navbench(settings, progress=not args.no_progress)
+    report["command"] = getattr(args, "command_line", None)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "navbench.json").write_text(json.dumps(json_safe(report), indent=2))
+    (args.out / "summary.csv").write_text(summary_csv(report))
+    (args.out / "episodes.csv").write_text(episodes_csv(report))
+    table = format_table(report, with_interval=args.intervals)
+    (args.out / "table.md").write_text(format_table(report, with_interval=True) + "\n")
+    s = report["settings"]
+    print(
+        f"{len(settings.seeds)} episodes per cell (seeds {s['seeds'][0]}..{s['seeds'][-1]}), "
+        f"{s['n_background']} background pedestrians ({s['background']}), at most "
+        f"{s['max_steps']} steps of 0.4 s; means over episodes "
+        "(95 % Student t intervals in table.md / summary.csv)"
+    )
+    print(table)
+    for r in report["results"]:
+        print(
+            f"  {r['scene']} {r['controller']}: {r['wall_s']:.0f} s, {r['steps_per_s']:.0f} steps/s"
+        )
+    print(f"results: {args.out} (navbench.json, summary.csv, episodes.csv, table.md)")
+    return 0

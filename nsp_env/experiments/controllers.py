@@ -1,0 +1,238 @@
+"""Controllers of CrowdNav-v0's agent by name, for ``nsp-env navbench``.
+
+A controller maps (observation, env) to the action, an acceleration in m/s^2 inside
+``env.action_space``; ``reset(env, seed)`` starts an episode (after ``env.reset``). Names:
+
+* ``p``: a proportional controller to the goal: a = (v_max e_goal - v) / tau, tau = one step;
+* ``random``: uniform in the action box (numpy generator seeded by the episode's seed);
+* ``nsp``, ``nsp:<checkpoint>``, ``sf25``, ``sf50``: the agent follows the crowd model's own
+  NSP-SFM forces F_goal + F_col + F_env at the current state (force models as controllers);
+* ``cv``, ``orca``, ``lstm``, ``lstm:<checkpoint>``: the project's policies
+  (`nsp_env.experiments.drivers`) acting for the agent's slot only;
+* ``sb3:<path.zip>`` (PPO) or ``sb3:<algo>:<path.zip>`` (``ppo``, ``sac``, ``td3``, ``a2c``,
+  ``ddpg``): a Stable-Baselines3 checkpoint; a ``vecnormalize.pkl`` beside it normalises the
+  observations, and actions are mapped from the model's action box to the env's (a model
+  trained behind ``RescaleAction(-1, 1)`` acts in [-1, 1]);
+* ``module:callable``: ``callable(observation, env) -> action`` (m/s^2); if it has a
+  ``reset(env, seed)`` attribute, that is called at each episode's start.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import pickle
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from nsp_env.experiments.drivers import build_driver, is_force_model
+from nsp_env.physics.step import compute_forces
+
+#: Built-in controller names (besides ``nsp:``, ``lstm:``, ``sb3:`` and ``module:callable``).
+BUILTIN_CONTROLLERS = ("p", "random", "nsp", "sf25", "sf50", "cv", "orca", "lstm")
+SB3_ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg")
+#: Display names of the built-ins in tables.
+CONTROLLER_LABELS = {
+    "p": "P-controller",
+    "random": "random",
+    "nsp": "NSP-SFM",
+    "sf25": "social force (sf25)",
+    "sf50": "social force (sf50)",
+    "cv": "constant velocity",
+    "orca": "ORCA",
+    "lstm": "LSTM predictor",
+}
+
+
+class Controller(Protocol):
+    """Drives CrowdNav-v0's agent."""
+
+    def reset(self, env: Any, seed: int) -> None: ...
+
+    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray: ...
+
+
+def _box(env: Any, action: np.ndarray) -> np.ndarray:
+    return np.clip(action, env.action_space.low, env.action_space.high).astype(np.float32)
+
+
+def _agent(env: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position, velocity, goal) of the controlled agent, m and m/s."""
+    s, mpp = env.sim.state, env.scene.metres_per_pixel
+    return (
+        s.position[0, 0].double().numpy() * mpp,
+        s.velocity[0, 0].double().numpy() * mpp,
+        s.goal[0, 0].double().numpy() * mpp,
+    )
+
+
+class GoalPController:
+    """a = (v_max e_goal - v) / tau: steer straight for the goal at the speed limit (ignores
+    everyone; the baseline a social navigation method has to beat on safety)."""
+
+    def __init__(self, speed_mps: float | None = None, tau_s: float | None = None):
+        self.speed_mps, self.tau_s = speed_mps, tau_s
+
+    def reset(self, env: Any, seed: int) -> None:
+        """Nothing to remember."""
+
+    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
+        position, velocity, goal = _agent(env)
+        speed = self.speed_mps or env.max_speed_mps or 2.5
+        to_goal = goal - position
+        distance = float(np.linalg.norm(to_goal))
+        # Slow down inside the last step so as not to overshoot a goal disc it could stop in.
+        want = to_goal / max(distance, 1e-9) * min(speed, distance / env.config.dt)
+        return _box(env, (want - velocity) / (self.tau_s or env.config.dt))
+
+
+class RandomController:
+    """Uniform actions in the box, from a generator seeded by the episode's seed."""
+
+    def reset(self, env: Any, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
+        return self.rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+
+
+class PolicyController:
+    """A batched `policies` Policy (or a force model) acting for the agent's slot only.
+
+    Force models compute their forces with their own hyperparameters (``force_config``, e.g.
+    the NSP checkpoint's r_col), not the background crowd's. The policy draws from a generator
+    of its own seeded by the episode's seed, never from the env's.
+    """
+
+    def __init__(self, name: str):
+        self.name = name
+        self._built_for: tuple | None = None  # (scene, config) the driver was built for
+
+    def _build(self, env: Any) -> None:
+        driver = build_driver(self.name, env.scene, env.config)
+        self.force_config = driver.force_config
+        self.source = driver.crowd_model
+        self.policy = driver.background_policy
+        self._built_for = (env.scene, env.config)
+
+    def reset(self, env: Any, seed: int) -> None:
+        built = self._built_for
+        if built is None or built[0] is not env.scene or built[1] != env.config:
+            self._build(env)  # a new scene: obstacles (ORCA), checkpoint (nsp on ETH/UCY)
+        self.mask = torch.zeros(1, env.config.n_agents, dtype=torch.bool)
+        self.mask[0, 0] = True
+        generator = torch.Generator().manual_seed(int(seed))
+        if self.policy is None:
+            self.source.reset(env.sim.state)
+        else:
+            self.policy.reset(env.sim, self.mask, generator)
+
+    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
+        if self.policy is None:
+            forces, _, _ = compute_forces(
+                env.sim.state, env.sim.field, self.source, self.force_config
+            )
+            accel = forces.total
+        else:
+            accel = self.policy.act(env.sim, self.mask)
+        return _box(env, accel[0, 0].double().numpy() * env.scene.metres_per_pixel)
+
+
+class SB3Controller:
+    """A Stable-Baselines3 checkpoint (deterministic actions)."""
+
+    def __init__(self, path: str, algorithm: str = "ppo"):
+        try:
+            import stable_baselines3 as sb3
+        except ImportError:
+            raise ValueError(
+                "sb3: controllers need stable-baselines3; pip install -e '.[rl]'"
+            ) from None
+        file = Path(path)
+        if not file.is_file():
+            raise ValueError(f"SB3 checkpoint {path} not found; give the path to the model .zip")
+        self.model = getattr(sb3, algorithm.upper()).load(file, device="cpu")
+        stats = file.with_name("vecnormalize.pkl")
+        self.normaliser = None
+        if stats.is_file():
+            with stats.open("rb") as f:  # VecNormalize pickles its statistics, not the envs
+                self.normaliser = pickle.load(f)
+
+    def reset(self, env: Any, seed: int) -> None:
+        """Deterministic policy: nothing to reset."""
+
+    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
+        obs = observation[None]
+        if self.normaliser is not None:
+            obs = self.normaliser.normalize_obs(obs)
+        action, _ = self.model.predict(obs, deterministic=True)
+        low, high = self.model.action_space.low, self.model.action_space.high
+        unit = (np.clip(action[0], low, high) - low) / (high - low)
+        return _box(
+            env, env.action_space.low + unit * (env.action_space.high - env.action_space.low)
+        )
+
+
+class CallableController:
+    """``fn(observation, env) -> action``; ``fn.reset(env, seed)`` at each start if present."""
+
+    def __init__(self, fn: Callable):
+        self.fn = fn
+
+    def reset(self, env: Any, seed: int) -> None:
+        reset = getattr(self.fn, "reset", None)
+        if callable(reset):
+            reset(env, seed)
+
+    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
+        return np.asarray(self.fn(observation, env), dtype=np.float32)
+
+
+def _import_callable(name: str) -> Callable:
+    module, _, attr = name.partition(":")
+    if os.getcwd() not in sys.path:  # as `python -m`: the working directory's modules
+        sys.path.append(os.getcwd())
+    try:
+        obj: Any = importlib.import_module(module)
+    except ImportError as err:
+        raise ValueError(f"cannot import {module!r} for controller {name!r}: {err}") from None
+    for part in attr.split("."):
+        obj = getattr(obj, part, None)
+        if obj is None:
+            raise ValueError(f"{module!r} has no attribute {attr!r} (controller {name!r})")
+    if not callable(obj):
+        raise ValueError(f"controller {name!r} is not callable")
+    return obj
+
+
+def make_controller(name: str) -> Controller:
+    """The controller of a name (module docstring); ValueError naming the choices otherwise."""
+    if name == "p":
+        return GoalPController()
+    if name == "random":
+        return RandomController()
+    if name.startswith("sb3:"):
+        rest = name[4:]
+        algorithm, sep, path = rest.partition(":")
+        if sep and algorithm.lower() in SB3_ALGORITHMS:
+            return SB3Controller(path, algorithm.lower())
+        return SB3Controller(rest)
+    if is_force_model(name) or name in ("cv", "orca", "lstm") or name.startswith("lstm:"):
+        return PolicyController(name)
+    if ":" in name:
+        return CallableController(_import_callable(name))
+    raise ValueError(
+        f"unknown controller {name!r}; choose one of {', '.join(BUILTIN_CONTROLLERS)}, "
+        "nsp:<checkpoint>, lstm:<checkpoint>, sb3:<path.zip>, sb3:<algo>:<path.zip> or "
+        "module:callable"
+    )
+
+
+def controller_label(name: str) -> str:
+    """The name shown in tables."""
+    return CONTROLLER_LABELS.get(name, name)
