@@ -146,6 +146,14 @@ def test_batched_equals_naive_reference():
         "stalled": nav.stalled_time(tt["pos"], tt["valid"], dt, stall_speed=1.0),
         "speed": nav.motion_statistics(tt["pos"], tt["valid"], dt)["speed"],
         "acc": nav.motion_statistics(tt["pos"], tt["valid"], dt)["acceleration"],
+        "jerk": nav.motion_statistics(tt["pos"], tt["valid"], dt)["jerk"],
+        "spl": nav.spl(
+            tt["success"],
+            nav.straight_line_shortest_path(tt["pos"][:, 0], tt["goal"], 0.5),
+            nav.path_length(tt["pos"], tt["valid"]),
+        ),
+        "ttg": nav.time_to_goal(tt["success"], tt["valid"], dt),
+        "contacts": nav.contact_steps(tt["present"][:, :, 0], tt["valid"]),
         "mind": nav.minimum_distance(d, tt["valid"]),
         "psc": nav.personal_space_compliance(d, tt["valid"], tt["reach"]),
         "clear": nav.clearance(tt["obstacle"], tt["valid"], 0.25),
@@ -167,6 +175,12 @@ def test_batched_equals_naive_reference():
         steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
         speeds = steps / dt
         acc = [np.linalg.norm((p[k + 2] - 2 * p[k + 1] + p[k]) / dt**2) for k in range(n - 2)]
+        jerk = [
+            np.linalg.norm((p[k + 3] - 3 * p[k + 2] + 3 * p[k + 1] - p[k]) / dt**3)
+            for k in range(n - 3)
+        ]
+        shortest = max(np.linalg.norm(goal[i] - p[0]) - 0.5, 0.0)
+        spl = success[i] * shortest / max(steps.sum(), shortest) if shortest > 0 else success[i]
         dists, kept, ttcs = [], 0, []
         for k in range(n):
             frame_ok = True
@@ -191,6 +205,12 @@ def test_batched_equals_naive_reference():
             assert math.isnan(got["speed"][i].item())
         if n > 2:
             assert got["acc"][i].item() == pytest.approx(np.mean(acc))
+        if n > 3:
+            assert got["jerk"][i].item() == pytest.approx(np.mean(jerk))
+        assert got["spl"][i].item() == pytest.approx(float(spl))
+        ttg = (n - 1) * dt if success[i] else math.nan
+        assert got["ttg"][i].item() == pytest.approx(ttg, nan_ok=True)
+        assert got["contacts"][i].item() == present[i, :n, 0].sum()
         assert got["mind"][i].item() == pytest.approx(min(dists, default=math.inf))
         assert got["psc"][i].item() == pytest.approx(kept / n)
         assert got["clear"][i].item() == pytest.approx(obstacle[i, :n].min() - 0.25)
