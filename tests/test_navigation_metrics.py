@@ -129,7 +129,7 @@ def test_batched_equals_naive_reference():
     b, t, h, dt = 6, 30, 4, 0.4
     pos = np.cumsum(g.normal(0, 0.5, (b, t, 2)), 1)
     vel = g.normal(0, 1, (b, t, 2))
-    hpos = pos[:, :, None] + g.normal(0, 2, (b, t, h, 2))
+    hpos = pos[:, :, None] + g.normal(0, 4, (b, t, h, 2))
     hvel = g.normal(0, 1, (b, t, h, 2))
     present = g.random((b, t, h)) > 0.2
     lengths = g.integers(1, t + 1, b)
