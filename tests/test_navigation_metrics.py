@@ -221,10 +221,12 @@ def test_batched_equals_naive_reference():
 # -- the CrowdNav hook ---------------------------------------------------------------------
 def _run_episode(env, seed, act):
     env.reset(seed=seed)
+    nearest = math.inf  # over the frames after each step
     while True:
         _, _, terminated, truncated, info = env.step(act(env))
+        nearest = min(nearest, info["min_distance"])
         if terminated or truncated:
-            return info, terminated, truncated
+            return info, nearest, truncated
 
 
 def _towards_goal(env):
@@ -240,13 +242,13 @@ def test_crowdnav_puts_the_metrics_in_the_last_info():
 
     env = CrowdNavEnv(scene="corridor", n_background=12, background_policy="sf25", max_steps=60)
     for seed, act in ((3, _towards_goal), (4, lambda e: np.zeros(2, np.float32))):
-        info, terminated, truncated = _run_episode(env, seed, act)
+        info, nearest, truncated = _run_episode(env, seed, act)
         m = info["episode_metrics"]
         assert tuple(m) == METRIC_NAMES
         assert m["success"] == float(info["is_success"])
         assert m["human_collision_steps"] == info["collision_count"]
         assert m["steps"] * 0.4 == pytest.approx(info["elapsed"])
-        assert m["min_human_distance_m"] == pytest.approx(info["episode_min_distance"], rel=1e-5)
+        assert m["min_human_distance_m"] == pytest.approx(nearest, rel=1e-5)
         assert m["timeout"] == float(truncated and not info["is_success"])
         assert m["clearance_m"] > -0.02  # solid walls
         if info["is_success"]:

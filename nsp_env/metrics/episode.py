@@ -90,13 +90,20 @@ class MetricOptions:
 def navigation_metrics(
     ep: NavigationEpisodes, options: MetricOptions | None = None
 ) -> dict[str, Tensor]:
-    """``{name: [B] tensor}`` for every name of `METRIC_NAMES` (rates as 0/1 per episode)."""
+    """``{name: [B] tensor}`` for every name of `METRIC_NAMES` (rates as 0/1 per episode).
+
+    Collisions, clearance, personal space, minimum distance and minimum TTC are taken over the
+    frames after each step (t >= 1); paths and motion start at the start frame.
+    """
     o = options or MetricOptions()
     valid, dt = ep.valid, ep.dt
+    # Safety and comfort are scored on the frames after each step, the ones the controller's
+    # actions produced: the start frame is the same for every controller of a seed.
+    stepped = valid & (torch.arange(valid.shape[1]) > 0)
     distance = nav.human_distances(ep.position, ep.human_position, ep.human_present)
     obstacle_hit = nav.obstacle_contacts(ep.obstacle_distance, ep.radius, o.obstacle_tolerance_m)
-    human_steps = nav.contact_steps(ep.human_contact, valid)
-    obstacle_steps = nav.contact_steps(obstacle_hit & (torch.arange(valid.shape[1]) > 0), valid)
+    human_steps = nav.contact_steps(ep.human_contact, stepped)
+    obstacle_steps = nav.contact_steps(obstacle_hit, stepped)
     goal_distance = torch.linalg.vector_norm(ep.goal[:, None, :] - ep.position, dim=-1)
     length = nav.path_length(ep.position, valid)
     shortest = nav.straight_line_shortest_path(ep.position[:, 0], ep.goal, ep.goal_radius)
@@ -122,18 +129,18 @@ def navigation_metrics(
         "speed_max_mps": motion["speed_max"].to(f64),
         "acceleration_mps2": motion["acceleration"].to(f64),
         "jerk_mps3": motion["jerk"].to(f64),
-        "clearance_m": nav.clearance(ep.obstacle_distance, valid, ep.radius),
+        "clearance_m": nav.clearance(ep.obstacle_distance, stepped, ep.radius),
         "personal_space_compliance": nav.personal_space_compliance(
-            distance, valid, ep.contact_distance, o.personal_space_m
+            distance, stepped, ep.contact_distance, o.personal_space_m
         ),
-        "min_human_distance_m": nav.minimum_distance(distance, valid),
+        "min_human_distance_m": nav.minimum_distance(distance, stepped),
         "min_time_to_collision_s": nav.minimum_time_to_collision(
             ep.position,
             ep.velocity,
             ep.human_position,
             ep.human_velocity,
             ep.human_present,
-            valid,
+            stepped,
             ep.contact_distance,
         ),
         "steps": nav.episode_steps(valid).to(f64),
