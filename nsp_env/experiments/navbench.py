@@ -147,14 +147,18 @@ def _cell(stats: dict[str, float | int], fmt: str, with_interval: bool) -> str:
     return text
 
 
-def format_table(report: dict[str, Any], with_interval: bool = False) -> str:
-    """Markdown table: one row per (scene, controller), the means of `TABLE_COLUMNS`
-    (``with_interval``: each followed by its 95 % interval)."""
-    header = ["scene", "controller", *(h for _, h, _ in TABLE_COLUMNS)]
+def format_table(
+    report: dict[str, Any],
+    with_interval: bool = False,
+    columns: Sequence[tuple[str, str, str]] = TABLE_COLUMNS,
+) -> str:
+    """Markdown table: one row per (scene, controller), the means of ``columns`` ((metric,
+    header, format) triples; ``with_interval``: each followed by its 95 % interval)."""
+    header = ["scene", "controller", *(h for _, h, _ in columns)]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for r in report["results"]:
         cells = [r["scene"], r["label"]]
-        for metric, _, fmt in TABLE_COLUMNS:
+        for metric, _, fmt in columns:
             cells.append(_cell(r["summary"][metric], fmt, with_interval))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
