@@ -260,3 +260,26 @@ def test_crowdnav_puts_the_metrics_in_the_last_info():
     env.reset(seed=5)
     _, _, terminated, truncated, info = env.step(np.zeros(2, np.float32))
     assert "episode_metrics" not in info or terminated or truncated
+
+
+def test_recorder_is_batched_with_per_environment_ends():
+    from nsp_env.env import CrowdConfig, CrowdSimulator
+    from nsp_env.metrics.recorder import EpisodeRecorder
+    from nsp_env.scenes import load_scene
+
+    sim = CrowdSimulator(load_scene("corridor"), CrowdConfig(n_agents=5, on_goal="respawn"), 2)
+    sim.reset(seed=1)
+    recorder = EpisodeRecorder(slot=0)
+    recorder.start(sim)
+    path = [[sim.state.position[b, 0].double() * sim.metres_per_pixel] for b in range(2)]
+    for step in range(1, 7):
+        outcome = sim.step()
+        recorder.record(sim, outcome.colliding, done=torch.tensor([step == 3, step == 6]))
+        for b, last in enumerate((3, 6)):
+            if step <= last:
+                path[b].append(sim.state.position[b, 0].double() * sim.metres_per_pixel)
+    rows = recorder.finish(torch.tensor([False, False]), torch.tensor([True, True]))
+    assert [r["steps"] for r in rows] == [3, 6]
+    for b in range(2):
+        p = torch.stack(path[b])
+        assert rows[b]["path_length_m"] == pytest.approx(float((p[1:] - p[:-1]).norm(dim=-1).sum()))
