@@ -16,7 +16,7 @@ import pytest
 from nsp_env.env.crowdnav import CrowdNavEnv
 from nsp_env.experiments.controllers import make_controller
 from nsp_env.experiments.navbench import run_episodes
-from nsp_env.metrics.summary import mean_interval
+from nsp_env.metrics.summary import mean_interval, rate_interval
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,6 +30,17 @@ def test_mean_interval_is_students_t():
     assert math.isnan(mean_interval([5.0])["low"]) and mean_interval([])["n"] == 0
     with pytest.raises(ValueError, match="confidence"):
         mean_interval([1.0], confidence=1.5)
+
+
+def test_rate_interval_is_wilsons():
+    got = rate_interval([1.0] * 7 + [0.0] * 3)
+    # 7 of 10: Wilson 95 % = [0.3968, 0.8922] (textbook value)
+    assert got["mean"] == pytest.approx(0.7) and got["n"] == 10
+    assert (got["low"], got["high"]) == pytest.approx((0.3968, 0.8922), abs=1e-4)
+    every = rate_interval([1.0] * 20)
+    assert every["high"] == 1.0 and every["low"] == pytest.approx(0.8389, abs=1e-4)
+    with pytest.raises(ValueError, match="0/1 values"):
+        rate_interval([0.5])
 
 
 def test_p_controller_walks_straight_to_the_goal_in_an_empty_scene():

@@ -1,5 +1,6 @@
 """``nsp-env navbench``: controllers of CrowdNav-v0's agent scored with the social navigation
-metrics over fixed seeds (table, JSON, CSV; mean and 95 % Student t interval)."""
+metrics over fixed seeds (table, JSON, CSV; mean and 95 % interval: Wilson for rates, Student
+t for the rest)."""
 
 from __future__ import annotations
 
@@ -30,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "jerk, clearance, personal-space compliance (0.5 m), minimum distance to a human and "
         "minimum time to collision. Writes navbench.json (settings, every episode, summaries), "
         "summary.csv, episodes.csv and table.md, and prints the table: means over episodes, "
-        "with 95 %% Student t intervals in the JSON / CSV. Metric definitions: docs/navbench.md.",
+        "with 95 %% intervals (Wilson score for rates, Student t for the rest) in the JSON / "
+        "CSV. Metric definitions: docs/navbench.md.",
     )
     p.add_argument(
         "--controllers",
@@ -113,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         f"{len(settings.seeds)} episodes per cell (seeds {s['seeds'][0]}..{s['seeds'][-1]}), "
         f"{s['n_background']} background pedestrians ({s['background']}), at most "
         f"{s['max_steps']} steps of 0.4 s; means over episodes "
-        "(95 % Student t intervals in table.md / summary.csv)"
+        "(95 % intervals, Wilson for rates and Student t for the rest, in table.md / summary.csv)"
     )
     print(table)
     for r in report["results"]:

@@ -1,6 +1,6 @@
 """``nsp-env navbench``: controllers of CrowdNav-v0's agent over fixed seeds, scored with the
-social navigation metrics (`nsp_env.metrics.episode`), summarised as mean and 95 % Student t
-interval per (scene, controller).
+social navigation metrics (`nsp_env.metrics.episode`), summarised per (scene, controller) as the
+mean and a 95 % interval (Wilson score for rates, Student t for the rest).
 
 Every controller walks the same episodes: one env per scene, ``reset(seed=s)`` for the seeds
 ``first_seed .. first_seed + episodes - 1``, so the start, the goal and the crowd's start are
@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from nsp_env.metrics.episode import METRIC_NAMES
-from nsp_env.metrics.summary import mean_interval
+from nsp_env.metrics.summary import mean_interval, rate_interval
 
 #: Columns of the printed table: (metric, header, format).
 TABLE_COLUMNS = (
@@ -77,9 +77,27 @@ def run_episodes(
     return rows
 
 
+#: Metrics that are 0/1 per episode: their interval is Wilson's.
+RATE_METRICS = (
+    "success",
+    "collision",
+    "human_collision",
+    "obstacle_collision",
+    "timeout",
+    "failure_to_progress",
+)
+INTERVALS = (
+    "95 % intervals over episodes: Wilson score for the rates "
+    f"({', '.join(RATE_METRICS)}), Student t of the mean for the others (finite values only)"
+)
+
+
 def summarise(rows: Sequence[dict[str, float]]) -> dict[str, dict[str, float | int]]:
-    """``{metric: mean_interval(...)}`` over episodes."""
-    return {name: mean_interval(r[name] for r in rows) for name in METRIC_NAMES}
+    """``{metric: {"mean", "low", "high", "n"}}`` over episodes (`INTERVALS`)."""
+    return {
+        name: (rate_interval if name in RATE_METRICS else mean_interval)(r[name] for r in rows)
+        for name in METRIC_NAMES
+    }
 
 
 def run_navbench(
@@ -132,7 +150,7 @@ def run_navbench(
     bar.close()
     return {
         "settings": {**dataclasses.asdict(settings), "background": background, "seeds": seeds},
-        "interval": "95 % Student t interval of the mean over episodes (finite values only)",
+        "interval": INTERVALS,
         "results": results,
     }
 
