@@ -86,6 +86,16 @@ def test_sb3_checkpoint_maps_its_unit_box_to_the_env(tmp_path):
     action = controller(obs, env)
     assert action.shape == (2,) and np.all(np.abs(action) <= env.config.max_acceleration_mps2)
     assert len(run_episodes(env, controller, [0])) == 1
+    # VecNormalize statistics beside the zip normalise the observations
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    stats = VecNormalize(DummyVecEnv([lambda: scaled]))
+    stats.obs_rms.mean[:] = 3.0
+    stats.save(tmp_path / "vecnormalize.pkl")
+    normalised = make_controller(f"sb3:{tmp_path / 'm.zip'}")
+    assert normalised.normaliser is not None
+    assert np.allclose(normalised.normaliser.obs_rms.mean, 3.0)
+    assert normalised(obs, env).shape == (2,)
 
 
 def test_navbench_cli_smoke(tmp_path):
