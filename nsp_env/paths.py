@@ -11,12 +11,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from nsp_env.errors import NSPEnvError
+
 DATA_ENV_VAR = "NSP_DATA"
 _REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
-class DataNotFoundError(FileNotFoundError):
-    """The dataset root (or a file inside it) does not exist."""
+class DataNotFoundError(NSPEnvError, FileNotFoundError):
+    """The dataset root (or a file inside it) does not exist (also a ``FileNotFoundError``)."""
 
 
 def _candidates() -> list[Path]:

@@ -58,4 +58,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (ValueError, OSError, RuntimeError) as err:
         # Errors raised on purpose carry a message for the user; no traceback.
-        subcommand.error(str(err))
+        subcommand.error(cli_message(str(err)))
+
+
+def cli_message(message: str) -> str:
+    """A library error's message in the command's words: the Python API's ``root=...`` is the
+    command's ``--data DIR`` (the messages are shared; only the name of the option differs)."""
+    return message.replace("pass root=...", "pass --data DIR").replace(
+        "(or pass root=...)", "(or pass --data DIR)"
+    )

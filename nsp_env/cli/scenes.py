@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import torch
@@ -26,10 +27,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``nsp-env scenes``; returns the exit code."""
+    from nsp_env.paths import DATA_ENV_VAR, find_data_root
     from nsp_env.scenes import BUILTIN_SCENES, list_scenes, load_scene
 
     for name in list_scenes():
         print(name)
+    if find_data_root() is None:
+        print(
+            f"(no dataset folder found, so only the built-in scenes are listed: put the data in "
+            f"../shared/data or set {DATA_ENV_VAR} to the folder that holds sdd/ and eth_ucy/; "
+            "README.md, 'Datasets', says where to download them)",
+            file=sys.stderr,
+        )
     if args.render is not None:
         from nsp_env.render import render_frame, save_image
 

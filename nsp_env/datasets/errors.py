@@ -5,10 +5,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from nsp_env.errors import NSPEnvError
 from nsp_env.paths import DataNotFoundError, data_root
 
 
-class DatasetError(ValueError):
+class DatasetError(NSPEnvError):
     """A dataset file is missing, empty or malformed.
 
     The message names the file, the 1-based line number where known, what is wrong and how to fix

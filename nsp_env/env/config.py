@@ -6,6 +6,9 @@ import dataclasses
 import math
 from typing import Literal
 
+from nsp_env.env.checks import check_count
+from nsp_env.errors import ConfigError
+
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
@@ -108,27 +111,25 @@ class CrowdConfig:
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
-        if self.n_agents < 1:
-            raise ValueError(f"n_agents must be at least 1, got {self.n_agents}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
+        check_count(self.n_agents, "n_agents")  # an int: 2.5 agents is a mistake, not 2
+        check_count(self.max_steps, "max_steps")
         if self.on_goal not in ("leave", "respawn"):
-            raise ValueError(f"on_goal must be 'leave' or 'respawn', got {self.on_goal!r}")
+            raise ConfigError(f"on_goal must be 'leave' or 'respawn', got {self.on_goal!r}")
         if self.action_out_of_bounds not in ("clip", "error"):
-            raise ValueError(
+            raise ConfigError(
                 f"action_out_of_bounds must be 'clip' or 'error', got {self.action_out_of_bounds!r}"
             )
         if self.contact_mode not in ("sense", "resolve"):
-            raise ValueError(
+            raise ConfigError(
                 f"contact_mode must be 'sense' or 'resolve', got {self.contact_mode!r}"
             )
         if self.walls not in ("solid", "none"):
-            raise ValueError(f"walls must be 'solid' or 'none', got {self.walls!r}")
+            raise ConfigError(f"walls must be 'solid' or 'none', got {self.walls!r}")
         if self.network_precision not in ("float32", "bfloat16"):
-            raise ValueError(
+            raise ConfigError(
                 f"network_precision must be 'float32' or 'bfloat16', got {self.network_precision!r}"
             )
         for name in ("goal_radius_m", "max_acceleration_mps2", "dt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value}")
+                raise ConfigError(f"{name} must be a positive number, got {value}")

@@ -63,10 +63,12 @@ import numpy as np
 import torch
 
 from nsp_env.crowd_models import default_crowd_model
+from nsp_env.env.checks import check_count, check_keywords, check_options, check_seed
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.observation import build_observations
 from nsp_env.env.parallel_env import ActionError, as_action
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
+from nsp_env.errors import ConfigError, excerpt
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
 
@@ -162,7 +164,10 @@ class CrowdNavEnv(gymnasium.Env):
         max_acceleration_mps2: float | None = None,
         render_mode: str | None = None,
         data_root: str | None = None,
+        **unknown: Any,
     ):
+        aliases = {"num_agents": "n_background", "n_agents": "n_background"}
+        check_keywords(CrowdNavEnv.__init__, unknown, aliases)
         if multiprocessing.parent_process() is not None:
             # A vector-env worker (AsyncVectorEnv, SB3's SubprocVecEnv): one torch thread. The
             # crowd's tensors are small, and torch's OpenMP pool is not fork-safe: a forked
@@ -171,16 +176,14 @@ class CrowdNavEnv(gymnasium.Env):
         config = config or CrowdConfig(on_goal="respawn")
         changes: dict[str, Any] = {}
         if n_background is not None:
-            if int(n_background) < 0:
-                raise ValueError(f"n_background must be >= 0, got {n_background}")
-            changes["n_agents"] = int(n_background) + 1
+            changes["n_agents"] = check_count(n_background, "n_background", minimum=0) + 1
         if max_steps is not None:
-            changes["max_steps"] = int(max_steps)
+            changes["max_steps"] = check_count(max_steps, "max_steps")
         if max_acceleration_mps2 is not None:
             changes["max_acceleration_mps2"] = float(max_acceleration_mps2)
         config = dataclasses.replace(config, **changes)
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(
+            raise ConfigError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
@@ -195,14 +198,14 @@ class CrowdNavEnv(gymnasium.Env):
         if radius_m is not None:
             radius_m = float(radius_m)
             if not (math.isfinite(radius_m) and radius_m > 0):
-                raise ValueError(f"radius_m must be a positive number, got {radius_m}")
+                raise ConfigError(f"radius_m must be a positive number, got {radius_m}")
             if not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
                 radii_px = torch.full((config.n_agents,), crowd_radius_m / mpp, dtype=torch.float64)
                 radii_px[CONTROLLED] = radius_m / mpp
         if max_speed_mps is None:
             max_speed_mps = config.max_desired_speed_mps
         if max_speed_mps is not None and not max_speed_mps > 0:
-            raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
+            raise ConfigError(f"max_speed_mps must be positive, got {max_speed_mps}")
         self.config = config
         self.terminate_on_collision = bool(terminate_on_collision)
         self.radius_m = crowd_radius_m if radii_px is None else radius_m
@@ -316,11 +319,14 @@ class CrowdNavEnv(gymnasium.Env):
     ) -> tuple[np.ndarray, dict]:
         """Start an episode; ``options`` may give ``positions_px`` / ``goals_px`` ([N, 2], px,
         slot 0 = the controlled agent)."""
+        seed = check_seed(seed)  # gymnasium's rule (an int >= 0) with torch's bound (< 2**64)
+        options = check_options(options)
         super().reset(seed=seed)  # seeds np_random as the API requires; the crowd never uses it
-        options = dict(options or {})
-        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        unknown = sorted(map(str, set(options) - set(RESET_OPTIONS)))
         if unknown:
-            raise ValueError(f"unknown reset options {unknown}; known: {', '.join(RESET_OPTIONS)}")
+            raise ConfigError(
+                f"unknown reset options {excerpt(unknown)}; known: {', '.join(RESET_OPTIONS)}"
+            )
         self.sim.reset(seed=seed, **options)
         self._clip_velocity()
         self._done = False

@@ -47,8 +47,17 @@ import torch
 from pettingzoo import ParallelEnv
 from torch import Tensor
 
+from nsp_env.env.checks import (
+    check_count,
+    check_indices,
+    check_keywords,
+    check_options,
+    check_seed,
+    is_integer,
+)
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.simulator import CrowdSimulator, limit_speed
+from nsp_env.errors import ConfigError, NSPEnvError, excerpt
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
 
@@ -59,7 +68,7 @@ RESET_OPTIONS = ("positions_px", "goals_px", "velocities_px", "histories_px")
 STATE_FEATURES = 7  # x, y, vx, vy, goal x, goal y, alive
 
 
-class ActionError(ValueError):
+class ActionError(NSPEnvError):
     """An action dict or value is malformed."""
 
 
@@ -75,15 +84,17 @@ def as_action(value: Any, who: str = "action") -> np.ndarray:
     """
     if value is None:
         raise ActionError(f"{who} is None (not numeric); {_ACTION_FORM}")
+    if isinstance(value, torch.Tensor):  # e.g. a policy's output that still tracks gradients
+        value = value.detach().cpu()
     try:
         raw = np.asarray(value)
-    except (ValueError, TypeError):  # ragged nested sequences
-        raise ActionError(f"{who} is not numeric ({value!r}); {_ACTION_FORM}") from None
+    except (ValueError, TypeError, RuntimeError):  # ragged nested sequences
+        raise ActionError(f"{who} is not numeric ({excerpt(value)}); {_ACTION_FORM}") from None
     if raw.dtype.kind not in "iuf":
         kind = {"c": "complex", "b": "boolean", "U": "string", "S": "bytes", "O": "object"}
         raise ActionError(
             f"{who} is not numeric: {kind.get(raw.dtype.kind, str(raw.dtype))} dtype "
-            f"({value!r}); {_ACTION_FORM}"
+            f"({excerpt(value)}); {_ACTION_FORM}"
         )
     if raw.shape != (2,):
         raise ActionError(
@@ -95,16 +106,17 @@ def as_action(value: Any, who: str = "action") -> np.ndarray:
 def _resolve_learned(learned_agents: int | Sequence[int] | None, n_agents: int) -> np.ndarray:
     if learned_agents is None:
         return np.arange(n_agents)
-    if isinstance(learned_agents, (int, np.integer)):
+    if is_integer(learned_agents):
         if not 0 <= learned_agents <= n_agents:
-            raise ValueError(
+            raise ConfigError(
                 f"learned_agents={learned_agents} must be between 0 and n_agents={n_agents}"
             )
         return np.arange(int(learned_agents))
-    index = np.asarray(sorted(set(int(i) for i in learned_agents)), dtype=np.int64)
+    values = check_indices(learned_agents, "learned_agents")
+    index = np.asarray(sorted(set(values)), dtype=np.int64)
     if index.size and (index.min() < 0 or index.max() >= n_agents):
-        raise ValueError(
-            f"learned_agents indices must lie in [0, {n_agents}), got {index.tolist()}"
+        raise ConfigError(
+            f"learned_agents indices must lie in [0, {n_agents}), got {excerpt(index.tolist())}"
         )
     return index
 
@@ -151,13 +163,16 @@ class CrowdEnv(ParallelEnv):
         data_root: str | None = None,
         background_policy: Policy | None = None,
         max_speed_mps: float | None = None,
+        **unknown: Any,
     ):
+        # A misspelt keyword (num_agents) gets a "did you mean", not Python's bare TypeError.
+        check_keywords(CrowdEnv.__init__, unknown, {"num_agents": "n_agents"})
         config = config or CrowdConfig()
         if n_agents is not None:
-            config = dataclasses.replace(config, n_agents=int(n_agents))
+            config = dataclasses.replace(config, n_agents=check_count(n_agents, "n_agents"))
         learned = _resolve_learned(learned_agents, config.n_agents)  # fail before any loading
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(
+            raise ConfigError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
@@ -186,7 +201,7 @@ class CrowdEnv(ParallelEnv):
         if max_speed_mps is None:
             max_speed_mps = config.max_desired_speed_mps
         if max_speed_mps is not None and not max_speed_mps > 0:
-            raise ValueError(f"max_speed_mps must be positive (m/s), got {max_speed_mps}")
+            raise ConfigError(f"max_speed_mps must be positive (m/s), got {max_speed_mps}")
         self.max_speed_mps = (
             None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
         )
@@ -265,12 +280,14 @@ class CrowdEnv(ParallelEnv):
         ``velocities_px`` ([N, 2], px and px/s), or ``histories_px`` ([N, L, 2] observed
         positions, px, ``dt`` apart, ending at the start; the crowd warms up on them) with
         ``goals_px`` (`CrowdSimulator.reset`)."""
-        options = dict(options or {})
-        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        seed = check_seed(seed)
+        options = check_options(options)
+        unknown = sorted(map(str, set(options) - set(RESET_OPTIONS)))
         if unknown:
             # PettingZoo's own API test passes arbitrary options, so they are ignored, loudly.
             warnings.warn(
-                f"ignoring unknown reset options {unknown}; known: {', '.join(RESET_OPTIONS)}",
+                f"ignoring unknown reset options {excerpt(unknown)}; "
+                f"known: {', '.join(RESET_OPTIONS)}",
                 stacklevel=2,
             )
         self.sim.reset(seed=seed, **{k: options[k] for k in RESET_OPTIONS if k in options})

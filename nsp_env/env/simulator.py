@@ -15,9 +15,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nsp_env.env.checks import (
+    as_coordinates,
+    check_count,
+    check_inside,
+    check_seed,
+    check_speeds,
+)
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.observation import RayCaster, build_observations, observation_size
 from nsp_env.env.spawning import SpawnSampler
+from nsp_env.errors import ConfigError
 from nsp_env.physics.config import ForceConfig, force_config_for
 from nsp_env.physics.contacts import ContactDetector, ContactLedger, ContactMode
 from nsp_env.physics.environment import ObstacleField
@@ -90,7 +98,7 @@ def expand_histories(
     elif h.ndim == 3 and h.shape[0] == n_envs * n_agents:
         h = h.reshape(n_envs, n_agents, *h.shape[1:])
     if h.ndim != 4 or h.shape[:2] != (n_envs, n_agents) or h.shape[-1] != 2:
-        raise ValueError(
+        raise ConfigError(
             f"histories_px must have shape [N, L, 2] = [{n_agents}, L, 2] or [B, N, L, 2] = "
             f"[{n_envs}, {n_agents}, L, 2], got {list(h.shape)}"
         )
@@ -145,7 +153,7 @@ class CrowdSimulator:
     ):
         self.scene = scene
         self.config = config or CrowdConfig()
-        self.n_envs = int(n_envs)
+        self.n_envs = check_count(n_envs, "n_envs")
         self.n_agents = self.config.n_agents
         self.device = torch.device(device)
         mpp = scene.metres_per_pixel
@@ -269,7 +277,8 @@ class CrowdSimulator:
 
     # -- episode ---------------------------------------------------------------------------
     def seed(self, seed: int | None) -> None:
-        """Seed the simulator's generator; None draws fresh entropy."""
+        """Seed the simulator's generator (0 <= seed < 2**64); None draws fresh entropy."""
+        seed = check_seed(seed)
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1, dtype=np.uint64)[0] >> 1)
         self.generator.manual_seed(int(seed))
@@ -302,7 +311,7 @@ class CrowdSimulator:
         history = self._given_histories(histories_px)
         if history is not None:
             if positions_px is not None or velocities_px is not None:
-                raise ValueError(
+                raise ConfigError(
                     "histories_px sets the start positions and velocities (its last frame and "
                     "last finite difference); do not also give positions_px or velocities_px"
                 )
@@ -359,29 +368,35 @@ class CrowdSimulator:
     def _given_histories(self, value: Tensor | np.ndarray | None) -> Tensor | None:
         if value is None:
             return None
+        value = as_coordinates(value, "histories_px", self.device)
         h = expand_histories(value, self.n_envs, self.n_agents, self.device)
         if h.shape[2] < 2:
-            raise ValueError(
+            raise ConfigError(
                 f"histories_px must have shape [N, L, 2] or [B, N, L, 2] with L >= 2 observed "
                 f"frames (for a velocity), got {list(h.shape)}"
             )
         if not torch.isfinite(h).all():
-            raise ValueError("histories_px contains NaN or infinite values")
+            raise ConfigError("histories_px contains NaN or infinite values")
+        check_inside(h, "histories_px", self.scene.width, self.scene.height)
         return h
 
     def _given(self, value: Tensor | np.ndarray | None, name: str) -> Tensor | None:
         if value is None:
             return None
-        t = torch.as_tensor(np.asarray(value), dtype=torch.float32, device=self.device)
+        t = as_coordinates(value, name, self.device)
         if t.shape == (self.n_agents, 2):
             t = t.expand(self.n_envs, -1, -1).clone()
         if t.shape != (self.n_envs, self.n_agents, 2):
-            raise ValueError(
+            raise ConfigError(
                 f"{name} must have shape [N, 2] = [{self.n_agents}, 2] or [B, N, 2] = "
                 f"[{self.n_envs}, {self.n_agents}, 2], got {list(t.shape)}"
             )
         if not torch.isfinite(t).all():
-            raise ValueError(f"{name} contains NaN or infinite values")
+            raise ConfigError(f"{name} contains NaN or infinite values")
+        if name == "velocities_px":
+            check_speeds(t, name, self.metres_per_pixel)
+        else:
+            check_inside(t, name, self.scene.width, self.scene.height)
         return t
 
     def _start_motion(

@@ -13,12 +13,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nsp_env.errors import NSPEnvError
 from nsp_env.physics.neighbours import find_neighbours
 from nsp_env.scenes.scene import Scene
 
 
-class SpawnError(RuntimeError):
-    """Agents could not be placed as asked."""
+class SpawnError(NSPEnvError, RuntimeError):
+    """Agents could not be placed as asked (also a ``RuntimeError``, as before it joined the
+    hierarchy)."""
 
 
 def _cells(mask: np.ndarray) -> Tensor:

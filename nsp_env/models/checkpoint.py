@@ -14,6 +14,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from nsp_env.errors import NSPEnvError
 from nsp_env.io import atomic_write  # re-exported: `nsp_env.models.checkpoint.atomic_write`
 from nsp_env.models.config import NSPConfig
 from nsp_env.models.cvae import AlphaCVAE
@@ -22,7 +23,7 @@ from nsp_env.models.networks import NSPModel
 SCHEMA_VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(NSPEnvError):
     """A checkpoint file is missing, corrupt, or incompatible with this version of nsp-env."""
 
 

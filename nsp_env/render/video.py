@@ -18,14 +18,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from nsp_env.errors import NSPEnvError
+
 #: Default playback rate. The simulation steps 0.4 s (2.5 Hz, as the NSP data), which plays
 #: choppily in real time; 10 fps shows the motion smoothly at 4x speed.
 DEFAULT_FPS = 10.0
 VIDEO_SUFFIXES = (".mp4", ".avi", ".gif")
 
 
-class VideoWriterError(RuntimeError):
-    """No available backend could write the video."""
+class VideoWriterError(NSPEnvError, RuntimeError):
+    """No available backend could write the video (also a ``RuntimeError``)."""
 
 
 def _check_frame(frame: np.ndarray, index: int, size: tuple[int, int] | None) -> np.ndarray:

@@ -28,6 +28,14 @@ import cv2
 import numpy as np
 import yaml
 
+from nsp_env.errors import excerpt
+from nsp_env.scenes.limits import (
+    MAX_SCENE_YAML_BYTES,
+    LimitError,
+    bounded_safe_load,
+    check_image_size,
+    max_map_pixels,
+)
 from nsp_env.scenes.scene import LabelSpec, Scene, SceneError, Terrain, boundary_band
 
 #: Terrain names accepted in a label table.
@@ -83,11 +91,13 @@ def _is_number(value: Any) -> bool:
 def _positive(data: Mapping[str, Any], key: str, err: _Reporter) -> float:
     value = data[key]
     if not _is_number(value) or not math.isfinite(value) or value <= 0:
-        raise err(f"{key} must be a positive number, got {value!r} ({type(value).__name__})")
+        raise err(f"{key} must be a positive number, got {excerpt(value)} ({type(value).__name__})")
     return float(value)
 
 
-def _read_image(path: Path, flags: int, what: str, err: _Reporter) -> np.ndarray:
+def _read_image(
+    path: Path, flags: int, what: str, err: _Reporter, max_pixels: int | None = None
+) -> np.ndarray:
     if path.is_dir():
         raise err(f"{what} {path} is a folder, not an image file; point it at the PNG file")
     if not path.is_file():
@@ -97,16 +107,23 @@ def _read_image(path: Path, flags: int, what: str, err: _Reporter) -> np.ndarray
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as exc:
         raise err(f"{what} {path} cannot be read ({exc}); check the file's permissions") from None
+    try:  # from the header, before decoding: a 390 KB PNG can hold 20000 x 20000 px
+        check_image_size(data.tobytes()[:65536], max_map_pixels(max_pixels))
+    except LimitError as exc:
+        raise err(f"{what} {path} {exc}") from None
     image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
         raise err(f"{what} {path} is not a readable image; save it as a PNG")
     return image
 
 
-def read_label_png(path: Path, err: _Reporter | None = None) -> np.ndarray:
-    """``[H, W]`` uint8 label values of a label PNG (grey, or colour with equal channels)."""
+def read_label_png(
+    path: Path, err: _Reporter | None = None, max_pixels: int | None = None
+) -> np.ndarray:
+    """``[H, W]`` uint8 label values of a label PNG (grey, or colour with equal channels), at
+    most ``max_pixels`` (default `nsp_env.scenes.limits.max_map_pixels`)."""
     err = err or _Reporter(path)
-    raw = _read_image(path, cv2.IMREAD_UNCHANGED, "map image", err)
+    raw = _read_image(path, cv2.IMREAD_UNCHANGED, "map image", err, max_pixels)
     if raw.ndim == 3:
         colour = raw[..., :3]  # an alpha channel (e.g. from a paint program) carries no label
         if not all(np.array_equal(colour[..., 0], colour[..., c]) for c in range(1, 3)):
@@ -126,7 +143,7 @@ def _label_value(key: Any, err: _Reporter) -> int:
     if isinstance(key, str) and key.strip().isdigit():
         key = int(key)
     if not isinstance(key, int) or isinstance(key, bool) or not 0 <= key <= 255:
-        raise err(f"labels: key {key!r} must be a pixel value, an integer 0..255")
+        raise err(f"labels: key {excerpt(key)} must be a pixel value, an integer 0..255")
     return key
 
 
@@ -147,14 +164,16 @@ def _label_specs(raw: Any, err: _Reporter) -> dict[int, LabelSpec]:
             raise err(f"labels: entry for {value} must be a mapping {{name, terrain, colour}}")
         unknown = sorted(set(map(str, entry)) - set(_LABEL_KEYS))
         if unknown:
-            raise err(f"labels: entry for {value} has unknown keys {unknown}; use {_LABEL_KEYS}")
+            raise err(
+                f"labels: entry for {value} has unknown keys {excerpt(unknown)}; use {_LABEL_KEYS}"
+            )
         if "terrain" not in entry:
             raise err(f"labels: entry for {value} needs a terrain ({', '.join(TERRAIN_NAMES)})")
         terrain_name = entry["terrain"]
         terrain = TERRAIN_NAMES.get(str(terrain_name).strip().lower())
         if terrain is None:
             raise err(
-                f"labels: unknown terrain {terrain_name!r} for value {value}; "
+                f"labels: unknown terrain {excerpt(terrain_name)} for value {value}; "
                 f"use one of {', '.join(TERRAIN_NAMES)}"
             )
         name = entry.get("name", f"label_{value}")
@@ -185,7 +204,8 @@ def _region(raw: Any, key: str, walkable: np.ndarray, band_px: int, err: _Report
         return mask
     if isinstance(raw, str) or not isinstance(raw, (list, tuple)) or not raw:
         raise err(
-            f"{key} must be 'boundary' or a list of [x0, y0, x1, y1] pixel rectangles, got {raw!r}"
+            f"{key} must be 'boundary' or a list of [x0, y0, x1, y1] pixel rectangles, "
+            f"got {excerpt(raw)}"
         )
     if len(raw) == 4 and all(_is_number(v) for v in raw):
         raw = [raw]  # a single rectangle written without the outer list
@@ -196,7 +216,9 @@ def _region(raw: Any, key: str, walkable: np.ndarray, band_px: int, err: _Report
             or len(rect) != 4
             or not all(_is_number(v) and math.isfinite(v) for v in rect)
         ):
-            raise err(f"{key}: {rect!r} is not a rectangle [x0, y0, x1, y1] of pixel numbers")
+            raise err(
+                f"{key}: {excerpt(rect)} is not a rectangle [x0, y0, x1, y1] of pixel numbers"
+            )
         x0, y0, x1, y1 = rect
         if not (x1 > x0 and y1 > y0):
             raise err(f"{key}: rectangle {list(rect)} needs x0 < x1 and y0 < y1")
@@ -217,14 +239,25 @@ def _region(raw: Any, key: str, walkable: np.ndarray, band_px: int, err: _Report
     return mask & walkable
 
 
-def load_custom_scene(path: str | os.PathLike) -> Scene:
-    """Load a user-drawn scene from its YAML description (see the module docstring)."""
+def load_custom_scene(path: str | os.PathLike, max_map_pixels: int | None = None) -> Scene:
+    """Load a user-drawn scene from its YAML description (see the module docstring).
+
+    ``max_map_pixels`` bounds the map and background images (default ``NSP_MAX_MAP_PIXELS``,
+    else `nsp_env.scenes.limits.DEFAULT_MAX_MAP_PIXELS`); the YAML's size and nesting are
+    bounded too (`nsp_env.scenes.limits`)."""
     path = Path(path).expanduser()
     err = _Reporter(path)
     if path.is_dir():
         raise err("is a folder, not a scene file; give the path to the scene's .yaml file")
     if not path.is_file():
         raise err("not found; check the path to the scene's .yaml file")
+    size = path.stat().st_size
+    if size > MAX_SCENE_YAML_BYTES:
+        raise err(
+            f"is {size:,} bytes, above the {MAX_SCENE_YAML_BYTES:,}-byte bound for a scene file "
+            "(docs/scenes.md, 'Limits'); a scene YAML is a few hundred bytes: give the .yaml, "
+            "not the map"
+        )
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -232,27 +265,34 @@ def load_custom_scene(path: str | os.PathLike) -> Scene:
     except UnicodeDecodeError as exc:
         raise err(f"is not a UTF-8 text (YAML) file ({exc}); give the scene's .yaml file") from None
     try:
-        data = yaml.safe_load(text)
+        data = bounded_safe_load(text)
+    except LimitError as exc:
+        raise err(f"{exc} (docs/scenes.md, 'Limits')") from None
     except yaml.YAMLError as exc:
-        raise err(f"is not valid YAML ({exc}); fix the syntax") from exc
+        raise err(f"is not valid YAML ({str(exc)[:400]}); fix the syntax") from None
     if not isinstance(data, Mapping):
         raise err("must hold a mapping with keys map, metres_per_pixel, labels")
     keys = set(map(str, data))
     unknown = sorted(keys - set(_REQUIRED_KEYS) - set(_OPTIONAL_KEYS))
     if unknown:
         hints = []
-        for k in unknown:
+        for k in unknown[:5]:
             close = difflib.get_close_matches(k, _REQUIRED_KEYS + _OPTIONAL_KEYS, n=1)
-            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-        raise err(f"unknown keys {', '.join(hints)}; allowed: {_REQUIRED_KEYS + _OPTIONAL_KEYS}")
+            hints.append(
+                f"{excerpt(k)}" + (f" (did you mean {excerpt(close[0])}?)" if close else "")
+            )
+        more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
+        raise err(
+            f"unknown keys {', '.join(hints)}{more}; allowed: {_REQUIRED_KEYS + _OPTIONAL_KEYS}"
+        )
     missing = [k for k in _REQUIRED_KEYS if k not in data]
     if missing:
         raise err(f"missing required keys {missing}; add them (see docs/scenes.md)")
 
     if not isinstance(data["map"], str) or not data["map"]:
-        raise err(f"map must be the path to a label PNG, got {data['map']!r}")
+        raise err(f"map must be the path to a label PNG, got {excerpt(data['map'])}")
     map_path = path.parent / data["map"]
-    labels = read_label_png(map_path, err)
+    labels = read_label_png(map_path, err, max_map_pixels)
     mpp = _positive(data, "metres_per_pixel", err)
     specs = _label_specs(data["labels"], err)
 
@@ -271,7 +311,9 @@ def load_custom_scene(path: str | os.PathLike) -> Scene:
 
     hyper = data.get("hyperparameter_set", "sdd")
     if hyper not in HYPERPARAMETER_SETS:
-        raise err(f"hyperparameter_set {hyper!r} is unknown; use one of {HYPERPARAMETER_SETS}")
+        raise err(
+            f"hyperparameter_set {excerpt(hyper)} is unknown; use one of {HYPERPARAMETER_SETS}"
+        )
 
     if "agent_radius_m" in data and "agent_radius_px" in data:
         raise err("give agent_radius_m or agent_radius_px, not both")
@@ -295,9 +337,9 @@ def load_custom_scene(path: str | os.PathLike) -> Scene:
     background = None
     if data.get("background") is not None:
         if not isinstance(data["background"], str):
-            raise err(f"background must be an image path, got {data['background']!r}")
+            raise err(f"background must be an image path, got {excerpt(data['background'])}")
         bg_path = path.parent / data["background"]
-        image = _read_image(bg_path, cv2.IMREAD_COLOR, "background image", err)
+        image = _read_image(bg_path, cv2.IMREAD_COLOR, "background image", err, max_map_pixels)
         if image.shape[:2] != labels.shape:
             raise err(
                 f"background image {bg_path} is {image.shape[1]}x{image.shape[0]} px, the map "
@@ -307,7 +349,7 @@ def load_custom_scene(path: str | os.PathLike) -> Scene:
 
     name = data.get("name", f"custom/{path.stem}")
     if not isinstance(name, str) or not name:
-        raise err(f"name must be a non-empty string, got {name!r}")
+        raise err(f"name must be a non-empty string, got {excerpt(name)}")
     try:
         return Scene(
             name=name,

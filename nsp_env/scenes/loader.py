@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import difflib
 import os
+from pathlib import Path
 
+from nsp_env.errors import excerpt
 from nsp_env.paths import DATA_ENV_VAR, DataNotFoundError, data_root, find_data_root
 from nsp_env.scenes.builtin import BUILTIN_SCENES, load_builtin_scene
 from nsp_env.scenes.custom import load_custom_scene
@@ -19,6 +22,8 @@ from nsp_env.scenes.sdd import list_sdd_scenes, load_sdd_scene
 _SDD_PREFIX = "sdd/"
 _ETH_UCY_PREFIX = "eth_ucy/"
 _YAML_SUFFIXES = (".yaml", ".yml")
+#: Image files a user may pass by mistake instead of the scene YAML that describes them.
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".gif", ".webp")
 
 _FORMS = (
     f"a built-in name ({', '.join(BUILTIN_SCENES)}), 'sdd/<video>' (e.g. 'sdd/coupa_0'), "
@@ -27,7 +32,27 @@ _FORMS = (
 )
 
 
-def load_scene(spec: str | os.PathLike | Scene, root: str | os.PathLike | None = None) -> Scene:
+def _image_path_error(text: str) -> SceneError:
+    """A map image given where its scene YAML belongs: say so (and whether it exists)."""
+    path = Path(text).expanduser()
+    if path.is_file():
+        sibling = [p.name for p in path.parent.glob("*.y*ml")][:3]
+        hint = f" (e.g. {', '.join(sibling)} next to it)" if sibling else ""
+        return SceneError(
+            f"{text} is a map image; a PNG needs a scene YAML that gives its labels and scale "
+            f"(docs/scenes.md): pass the .yaml file{hint}"
+        )
+    return SceneError(
+        f"{text}: file not found; and a PNG needs a scene YAML that gives its labels and scale "
+        "(docs/scenes.md): pass the path to that .yaml file"
+    )
+
+
+def load_scene(
+    spec: str | os.PathLike | Scene,
+    root: str | os.PathLike | None = None,
+    max_map_pixels: int | None = None,
+) -> Scene:
     """Resolve ``spec`` to a `Scene`.
 
     Args:
@@ -35,6 +60,8 @@ def load_scene(spec: str | os.PathLike | Scene, root: str | os.PathLike | None =
             to a custom scene YAML file, or a `Scene` (returned as is).
         root: dataset folder for the ``sdd/`` and ``eth_ucy/`` forms (default: ``NSP_DATA``, then
             ``../shared/data``).
+        max_map_pixels: bound on a custom scene's map, pixels (default ``NSP_MAX_MAP_PIXELS``,
+            else 2**24; docs/scenes.md, "Limits").
 
     Raises:
         SceneError: unknown name or malformed scene; `DatasetNotFoundError` (a `SceneError`)
@@ -48,7 +75,9 @@ def load_scene(spec: str | os.PathLike | Scene, root: str | os.PathLike | None =
     if isinstance(text, bytes):
         text = os.fsdecode(text)
     if text.lower().endswith(_YAML_SUFFIXES):
-        return load_custom_scene(text)
+        return load_custom_scene(text, max_map_pixels=max_map_pixels)
+    if text.lower().endswith(_IMAGE_SUFFIXES):
+        raise _image_path_error(text)
     if text in BUILTIN_SCENES:
         return load_builtin_scene(text)
     if text.startswith(_SDD_PREFIX):
@@ -57,11 +86,14 @@ def load_scene(spec: str | os.PathLike | Scene, root: str | os.PathLike | None =
         return load_eth_ucy_scene(text[len(_ETH_UCY_PREFIX) :], root)
 
     hint = ""
-    if text in ETH_UCY_SCENES or text in ETH_UCY_ALIASES:
+    close = difflib.get_close_matches(text, BUILTIN_SCENES, n=1, cutoff=0.7)
+    if close:
+        hint = f" (did you mean {close[0]!r}?)"
+    elif text in ETH_UCY_SCENES or text in ETH_UCY_ALIASES:
         hint = f" (did you mean 'eth_ucy/{text}'?)"
     elif "_" in text and text.rsplit("_", 1)[-1].isdigit():
         hint = f" (did you mean 'sdd/{text}'?)"
-    raise SceneError(f"unknown scene {text!r}{hint}; give {_FORMS}")
+    raise SceneError(f"unknown scene {excerpt(text)}{hint}; give {_FORMS}")
 
 
 def list_scenes(root: str | os.PathLike | None = None) -> list[str]:

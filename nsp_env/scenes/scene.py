@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nsp_env.errors import NSPEnvError
 from nsp_env.paths import DATA_ENV_VAR, DataNotFoundError, data_root
 
 
@@ -27,7 +28,7 @@ class Terrain(IntEnum):
     WEAK = 2  #: walkable but weakly repulsive, weight lambda_weak (lawns)
 
 
-class SceneError(ValueError):
+class SceneError(NSPEnvError):
     """A scene file or map is malformed, unreadable or unusable."""
 
 

@@ -7,6 +7,7 @@ see `SDD_LABELS`), its scale from ``sdd/trajnet/H_SDD.txt`` and its drone image 
 
 from __future__ import annotations
 
+import difflib
 import functools
 import os
 import re
@@ -146,11 +147,13 @@ def load_sdd_scene(name: str, root: str | os.PathLike | None = None) -> Scene:
     mask_path = sdd / "masks" / f"{name}_mask.png"
     if not mask_path.is_file():
         try:
-            known = ", ".join(list_sdd_scenes(root))
+            videos = list_sdd_scenes(root)
         except DatasetNotFoundError:
-            known = "none"
+            videos = []
+        close = difflib.get_close_matches(name, videos, n=1)
+        hint = f" (did you mean 'sdd/{close[0]}'?)" if close else ""
         raise DatasetNotFoundError(
-            f"SDD mask {mask_path} not found; known videos: {known or 'none'}"
+            f"SDD mask {mask_path} not found{hint}; known videos: {', '.join(videos) or 'none'}"
         )
     labels = _read_mask(mask_path)
 
