@@ -44,6 +44,38 @@ def _sight_blockers(scene: Scene, clearance_px: int) -> np.ndarray:
     return blocked
 
 
+@functools.lru_cache(maxsize=16)
+def _reachable_area(scene: Scene, margin_px: int) -> int:
+    """Pixels within ``margin_px`` of the spawn region (an upper bound on where discs of
+    radius ``margin_px - 1`` centred in it can lie)."""
+    mask = scene.spawn_mask.astype(np.uint8)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
+    return int(cv2.dilate(mask, kernel).sum())
+
+
+def check_capacity(scene: Scene, n_agents: int, separation_px: Tensor | float) -> None:
+    """Refuse, before any draw, a crowd that cannot fit in the spawn region.
+
+    Agents i, j at least ``(s_i + s_j) / 2`` apart have disjoint discs of radius ``s_i / 2``,
+    all inside the region grown by ``max s / 2``; so ``sum_i pi (s_i / 2)^2`` cannot exceed
+    that area. A necessary condition only: a crowd that passes may still fail to be placed
+    (then the rounds of `SpawnSampler.positions` give up), one that fails cannot be placed.
+    """
+    s = torch.as_tensor(separation_px, dtype=torch.float64).cpu()
+    s = s.reshape(1, 1).expand(1, n_agents) if s.dim() == 0 else s.reshape(-1, n_agents)
+    need = float((math.pi * (s / 2) ** 2).sum(-1).max())
+    # +2 px: a point anywhere in its pixel, a disc touching a pixel only at its corner.
+    area = _reachable_area(scene, int(math.ceil(float(s.max()) / 2)) + 2)
+    if need > area:
+        raise SpawnError(
+            f"{n_agents} agents kept {float(s.max()):.1f} px apart need at least "
+            f"{need:,.0f} px^2, but the spawn region of scene {scene.name!r} (grown by half "
+            f"that distance) has {area:,} px^2: at most ~{int(n_agents * area / need):,} "
+            "agents fit; use fewer agents, a smaller SpawnConfig.separation_radii, or a scene "
+            "with a larger spawn region"
+        )
+
+
 class SpawnSampler:
     """Uniform samples over the walkable cells of a scene's spawn and goal regions (px).
 
@@ -104,6 +136,7 @@ class SpawnSampler:
             else:
                 pair_sep = sep
                 separation_px = float(sep.max())  # the largest pair threshold
+        check_capacity(self.scene, n_agents, separation_px if pair_sep is None else pair_sep)
         separation_px = float(separation_px)
         position = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
         alive = torch.ones(n_envs, n_agents, dtype=torch.bool, device=position.device)

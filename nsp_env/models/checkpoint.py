@@ -14,13 +14,17 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from nsp_env.errors import NSPEnvError
+from nsp_env.errors import NSPEnvError, excerpt
 from nsp_env.io import atomic_write  # re-exported: `nsp_env.models.checkpoint.atomic_write`
-from nsp_env.models.config import NSPConfig
+from nsp_env.models.config import NSPConfig, check_config
 from nsp_env.models.cvae import AlphaCVAE
 from nsp_env.models.networks import NSPModel
 
 SCHEMA_VERSION = 1
+#: Largest safetensors header read, bytes (the shipped ones are 2-21 KB).
+MAX_HEADER_BYTES = 1 << 20
+#: Deepest JSON nesting in a header or in its config / card strings (real ones: 3).
+MAX_JSON_DEPTH = 32
 
 
 class CheckpointError(NSPEnvError):
@@ -55,8 +59,45 @@ def save_nsp(
     return path
 
 
+def json_depth(text: str | bytes) -> int:
+    """Deepest bracket nesting of a JSON text, strings skipped (linear, no recursion)."""
+    raw = text.encode("utf-8", "replace") if isinstance(text, str) else text
+    depth = deepest = 0
+    in_string = escaped = False
+    for byte in raw:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif byte == 0x5C:  # backslash
+                escaped = True
+            elif byte == 0x22:  # closing quote
+                in_string = False
+        elif byte == 0x22:
+            in_string = True
+        elif byte in (0x5B, 0x7B):  # [ {
+            depth += 1
+            deepest = max(deepest, depth)
+        elif byte in (0x5D, 0x7D):
+            depth -= 1
+    return deepest
+
+
+def _bounded_json(raw: str | bytes, what: str) -> Any:
+    """``json.loads`` refusing (as ValueError) what nests deeper than `MAX_JSON_DEPTH`."""
+    if json_depth(raw) > MAX_JSON_DEPTH:
+        raise ValueError(f"{what} nests deeper than {MAX_JSON_DEPTH} levels")
+    return json.loads(raw)
+
+
 def read_header(path: str | os.PathLike) -> dict[str, str]:
-    """The JSON header of a safetensors checkpoint, with a clear error if it is not one."""
+    """The ``__metadata__`` of a safetensors checkpoint's header, with a clear error if it is
+    not one. Bounded: at most `MAX_HEADER_BYTES`, `MAX_JSON_DEPTH` levels (also inside each
+    metadata string, so callers may ``json.loads`` them), string values only."""
+    return _read_full_header(path).get("__metadata__", {})
+
+
+def _read_full_header(path: str | os.PathLike) -> dict[str, Any]:
+    """The whole header: ``__metadata__`` plus ``name -> {dtype, shape, data_offsets}``."""
     path = Path(path)
     if path.is_dir():
         raise CheckpointError(
@@ -77,26 +118,57 @@ def read_header(path: str | os.PathLike) -> dict[str, str]:
                     "it in a trusted session: load it there and write it with save_nsp"
                 )
             size = int.from_bytes(start, "little")
-            if len(start) < 8 or size <= 1 or size > 100_000_000:
+            if len(start) < 8 or size <= 1:
                 raise ValueError("bad header size")
-            header = json.loads(f.read(size))
+            if size > MAX_HEADER_BYTES:
+                raise ValueError(
+                    f"a header of {size:,} bytes, above the {MAX_HEADER_BYTES:,}-byte bound"
+                )
+            header = _bounded_json(f.read(size), "the header")
             if not isinstance(header, dict):
                 raise ValueError("the header is not a JSON object")
             meta = header.get("__metadata__", {})
             if not isinstance(meta, dict):
                 raise ValueError("__metadata__ is not a JSON object")
+            for key, value in meta.items():
+                if not isinstance(value, str):
+                    raise ValueError(f"__metadata__ entry {excerpt(key)} is not a string")
+                if json_depth(value) > MAX_JSON_DEPTH:
+                    raise ValueError(
+                        f"__metadata__ entry {excerpt(key)} nests deeper than {MAX_JSON_DEPTH}"
+                    )
     except OSError as err:
         raise CheckpointError(
             f"checkpoint {path} cannot be read ({err}); check the file's permissions"
         ) from None
-    except (ValueError, UnicodeDecodeError) as err:
+    except (ValueError, UnicodeDecodeError, RecursionError) as err:
         if isinstance(err, CheckpointError):
             raise
         raise CheckpointError(
-            f"{path} is not a safetensors checkpoint (truncated or corrupt: {err}); "
+            f"{path} is not a safetensors checkpoint (truncated or corrupt: "
+            f"{str(err)[:200]}); "
             "re-download it or re-run `nsp-env train`"
         ) from None
-    return meta
+    return header
+
+
+def _header_shapes(header: dict[str, Any], prefix: str) -> dict[str, torch.Size]:
+    """``name -> shape`` of the header's tensors under ``prefix`` (no tensor is read)."""
+    shapes = {}
+    for name, info in header.items():
+        if name == "__metadata__" or not name.startswith(prefix):
+            continue
+        shape = info.get("shape") if isinstance(info, dict) else None
+        if not isinstance(shape, list) or not all(
+            isinstance(d, int) and not isinstance(d, bool) and 0 <= d < 2**31 for d in shape
+        ):
+            raise ValueError(f"tensor {excerpt(name)} has no valid shape ({excerpt(info)})")
+        shapes[name[len(prefix) :]] = torch.Size(shape)
+    return shapes
+
+
+def _shape(value: torch.Tensor | torch.Size) -> torch.Size:
+    return value if isinstance(value, torch.Size) else value.shape
 
 
 def _state_mismatch(
@@ -112,7 +184,7 @@ def _state_mismatch(
     missing = sorted(set(expected) - set(found))
     unexpected = sorted(set(found) - set(expected))
     shapes = [
-        k for k, v in expected.items() if k in found and tuple(found[k].shape) != tuple(v.shape)
+        k for k, v in expected.items() if k in found and tuple(_shape(found[k])) != tuple(v.shape)
     ]
     if missing:
         parts.append(f"{len(missing)} tensors missing ({some(missing)})")
@@ -122,7 +194,7 @@ def _state_mismatch(
         k = shapes[0]
         parts.append(
             f"{len(shapes)} tensors of the wrong shape, e.g. {prefix}{k}: "
-            f"{list(found[k].shape)} in the file, {list(expected[k].shape)} for the config"
+            f"{list(_shape(found[k]))} in the file, {list(expected[k].shape)} for the config"
         )
     return "; ".join(parts)
 
@@ -132,7 +204,8 @@ def load_nsp(
 ) -> tuple[NSPModel, AlphaCVAE | None, dict[str, Any]]:
     """Load (model, cvae or None, model card). Raises `CheckpointError` naming the problem."""
     path = Path(path)
-    meta = read_header(path)
+    header = _read_full_header(path)
+    meta = header.get("__metadata__", {})
     if meta.get("format") != "nsp-env/nsp":
         raise CheckpointError(
             f"{path} is not an nsp-env NSP checkpoint (format {meta.get('format')!r}, expected "
@@ -149,23 +222,48 @@ def load_nsp(
         )
     try:
         config = NSPConfig.from_dict(json.loads(meta["config"]))
+        check_config(config)
     except (KeyError, ValueError, TypeError) as err:
-        what = f"no {err} entry" if isinstance(err, KeyError) else str(err)
+        what = f"no {err} entry" if isinstance(err, KeyError) else str(err)[:300]
         raise CheckpointError(
             f"{path}: its model config is unreadable or incompatible ({what}); the header was "
             "edited or written by an incompatible version: retrain or re-export it"
         ) from None
+    has_cvae = meta.get("has_cvae") == "True"
+    try:
+        # The architecture on the meta device first (no memory): the header's shapes must
+        # match it before any weight is read or any real module allocated.
+        with torch.device("meta"):
+            skeletons = {"nsp.": NSPModel(config), "cvae.": AlphaCVAE(config) if has_cvae else None}
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(
+            f"{path}: its model config cannot build a model ({type(err).__name__}: "
+            f"{str(err)[:200]}); the header was edited or written by an incompatible version"
+        ) from None
+    for prefix, skeleton in skeletons.items():
+        if skeleton is None:
+            continue
+        try:
+            shapes = _header_shapes(header, prefix)
+        except ValueError as err:
+            raise CheckpointError(f"{path} is corrupt: {err}") from None
+        problems = _state_mismatch(skeleton.state_dict(), shapes, prefix)
+        if problems:
+            raise CheckpointError(
+                f"{path}: weights do not match the architecture in its own config: {problems}; "
+                "the file was edited or written by an incompatible version"
+            )
     try:
         tensors = load_file(str(path), device=str(device))
     except (SafetensorError, OSError, ValueError) as err:
-        raise CheckpointError(f"{path} is corrupt or truncated: {err}") from None
+        raise CheckpointError(f"{path} is corrupt or truncated: {str(err)[:200]}") from None
     try:
         model = NSPModel(config).to(device)
-        cvae = AlphaCVAE(config).to(device) if meta.get("has_cvae") == "True" else None
+        cvae = AlphaCVAE(config).to(device) if has_cvae else None
     except (TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(
-            f"{path}: its model config cannot build a model ({type(err).__name__}: {err}); "
-            "the header was edited or written by an incompatible version"
+            f"{path}: its model config cannot build a model ({type(err).__name__}: "
+            f"{str(err)[:200]}); the header was edited or written by an incompatible version"
         ) from None
     for prefix, module in (("nsp.", model), ("cvae.", cvae)):
         if module is None:

@@ -90,3 +90,66 @@ class NSPConfig(DictConfig):
             lambda_weak=self.lambda_weak,
         )
         return ForceConfig(**{**base, **overrides})
+
+
+#: Ranges a checkpoint's config must respect (`check_config`): wide enough for any model this
+#: code trains (the paper's values sit in the middle), narrow enough that no header can make
+#: the loader allocate gigabytes or the physics divide by zero.
+_FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {  # (low, high, low end included)
+    "dt": (0.0, 10.0, False),
+    "tau_a": (0.0, 1e3, True),
+    "tau_b": (0.0, 1e3, False),
+    "k_a": (0.0, 1e6, True),
+    "k_b": (0.0, 1e6, True),
+    "r_col": (0.0, 1e5, False),
+    "omega": (0.0, math.pi, False),
+    "r_env": (0.0, 1e3, False),
+    "lambda_weak": (0.0, 1.0, True),
+    "k_env_init": (0.0, 1e6, True),
+    "cvae_sigma": (0.0, 1e3, False),
+    "cvae_data_scale": (0.0, 1e3, False),
+    "collision_logit_init": (-100.0, 100.0, True),
+}
+_INT_RANGES: dict[str, tuple[int, int]] = {
+    "max_neighbours": (1, 1024),
+    "embed_dim": (1, 4096),
+    "hidden_dim": (1, 4096),
+    "code_dim": (1, 4096),
+    "cvae_latent_dim": (1, 4096),
+    "obs_len": (2, 100),
+    "pred_len": (1, 100),
+}
+_UNITS = ("px", "m")
+
+
+def check_config(config: NSPConfig) -> None:
+    """Raise ValueError naming the first field of ``config`` of the wrong type or range
+    (NaN, a string for a number, a bool for an int, an unknown dataset, a 10^6-wide layer)."""
+
+    def bad(name: str, value: Any, want: str) -> ValueError:
+        shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+        return ValueError(f"{name} = {shown} ({type(value).__name__}); expected {want}")
+
+    if config.dataset not in _BOUNDS:
+        raise bad("dataset", config.dataset, f"one of {', '.join(_BOUNDS)}")
+    if config.units not in _UNITS:
+        raise bad("units", config.units, f"one of {', '.join(_UNITS)}")
+    for name, (low, high, closed) in _FLOAT_RANGES.items():
+        value = getattr(config, name)
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not ok or not math.isfinite(value) or not (low <= value <= high):
+            raise bad(name, value, f"a finite number in {'[' if closed else '('}{low}, {high}]")
+        if not closed and value == low:
+            raise bad(name, value, f"a number > {low}")
+    widths = dict(_INT_RANGES)
+    values = {name: getattr(config, name) for name in _INT_RANGES}
+    dims = config.decoder_dims
+    if not isinstance(dims, tuple) or not 1 <= len(dims) <= 8:
+        raise bad("decoder_dims", dims, "a list of 1 to 8 layer widths")
+    for i, width in enumerate(dims):
+        widths[f"decoder_dims[{i}]"] = (1, 4096)
+        values[f"decoder_dims[{i}]"] = width
+    for name, (low, high) in widths.items():
+        value = values[name]
+        if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+            raise bad(name, value, f"an integer in [{low}, {high}]")

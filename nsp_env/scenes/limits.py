@@ -56,9 +56,17 @@ def max_map_pixels(override: int | None = None) -> int:
     return value
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
 def image_size(data: bytes) -> tuple[int, int] | None:
-    """``(width, height)`` of an encoded image from its header alone, or None if unreadable."""
-    from PIL import Image  # a dependency of matplotlib and imageio; reads headers lazily
+    """``(width, height)`` of an encoded image from its header alone, or None if unreadable.
+
+    A PNG's size is bytes 16-24 (the IHDR chunk); other formats are read by Pillow, which
+    parses headers lazily."""
+    if data.startswith(_PNG_SIGNATURE) and len(data) >= 24 and data[12:16] == b"IHDR":
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    from PIL import Image  # a dependency of matplotlib and imageio
 
     try:
         with warnings.catch_warnings():
