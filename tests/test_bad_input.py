@@ -407,7 +407,7 @@ def test_scene_mistyped_map_key(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("name", "message"),
     [
-        ("plazza", "unknown scene 'plazza'; give a built-in name"),
+        ("plazza", r"unknown scene 'plazza' \(did you mean 'plaza'\?\); give a built-in name"),
         ("zara2", r"did you mean 'eth_ucy/zara2'\?"),
         ("coupa_0", r"did you mean 'sdd/coupa_0'\?"),
     ],
@@ -503,7 +503,7 @@ def test_checkpoint_missing_cvae_tensors(tiny_checkpoint: Path, tmp_path: Path) 
     [
         ("{not json", "model config is unreadable or incompatible"),
         ('{"hidden_dim": 4, "wings": 2}', r"unknown NSPConfig fields \['wings'\]"),
-        ('{"hidden_dim": "four"}', "model config cannot build a model"),
+        ('{"hidden_dim": "four"}', r"hidden_dim = 'four' \(str\); expected an integer in"),
     ],
 )
 def test_checkpoint_bad_config(tiny_checkpoint: Path, tmp_path: Path, config, message) -> None:

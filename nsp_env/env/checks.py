@@ -53,7 +53,8 @@ def check_count(value: Any, name: str, minimum: int = 1) -> int:
             f"{name} must be an integer >= {minimum}, got {excerpt(value)} ({type(value).__name__})"
         )
     if int(value) < minimum:
-        raise ConfigError(f"{name} must be at least {minimum}, got {int(value)}")
+        bound = f"at least {minimum}" if minimum else ">= 0"  # the messages docs/errors.md shows
+        raise ConfigError(f"{name} must be {bound}, got {int(value)}")
     return int(value)
 
 

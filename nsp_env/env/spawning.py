@@ -71,8 +71,9 @@ def check_capacity(scene: Scene, n_agents: int, separation_px: Tensor | float) -
             f"{n_agents} agents kept {float(s.max()):.1f} px apart need at least "
             f"{need:,.0f} px^2, but the spawn region of scene {scene.name!r} (grown by half "
             f"that distance) has {area:,} px^2: at most ~{int(n_agents * area / need):,} "
-            "agents fit; use fewer agents, a smaller SpawnConfig.separation_radii, or a scene "
-            "with a larger spawn region"
+            "agents fit even densely packed (random placement reaches about half that); use "
+            "fewer agents, a smaller SpawnConfig.separation_radii, or a scene with a larger "
+            "spawn region"
         )
 
 
