@@ -298,7 +298,7 @@ def test_action_tensor_with_grad_is_used(corridor_env) -> None:
 
 # -- 12: SpawnError --------------------------------------------------------------------------
 def test_infeasible_spawn_refused_fast() -> None:
-    # corridor's spawn region holds at most ~1,335 discs of 15 px; issue 23 asked 20000 (the
+    # corridor's spawn region holds at most ~1,349 discs of 15 px; issue 23 asked 20000 (the
     # env's contact detector alone takes a minute to build for 20000, so the env here has 3000
     # and the sampler gets the 20000).
     env = crowd_v0.parallel_env(scene="corridor", n_agents=3000, crowd_model="sf25")
