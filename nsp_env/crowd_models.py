@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from nsp_env.datasets.sgan import TEST_SCENE_FOLD
 from nsp_env.env.config import CrowdConfig
+from nsp_env.errors import ConfigError
 from nsp_env.physics.config import ForceConfig, force_config_for
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
 from nsp_env.scenes.scene import Scene
@@ -66,13 +67,13 @@ def make_crowd_model(
         checkpoint = name.partition(":")[2] or default_nsp_checkpoint(scene)
         model, _, _ = load_nsp(resolve_checkpoint(checkpoint))
         if abs(model.config.dt - config.dt) > 1e-9:
-            raise ValueError(
+            raise ConfigError(
                 f"the NSP checkpoint was trained at dt = {model.config.dt} s; run the crowd "
                 f"at that time step (CrowdConfig.dt is {config.dt} s)"
             )
         crowd = NSPCrowdModel(model, precision=config.network_precision)
         return crowd, model.config.force_config(max_desired_speed=cap_px)
-    raise ValueError(
+    raise ConfigError(
         f"unknown crowd model {name!r}; choose one of {', '.join(CROWD_MODELS)} "
         "or nsp:<checkpoint name or .safetensors path>"
     )

@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from nsp_env.env.simulator import CrowdSimulator, expand_histories
+from nsp_env.errors import ConfigError
 from nsp_env.models.crowd_model import straight_history
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, FixedParameters, ParameterSource
 from nsp_env.physics.step import compute_forces
@@ -83,7 +84,7 @@ class SocialForcePolicy(ForceModelPolicy):
         try:
             p = SOCIAL_FORCE_PRESETS[name]
         except KeyError:
-            raise ValueError(
+            raise ConfigError(
                 f"unknown social force preset {name!r}; choose {', '.join(SOCIAL_FORCE_PRESETS)}"
             ) from None
         return cls(p.tau, p.k_pair, p.k_env)
@@ -134,13 +135,13 @@ def agent_mask(spec: Any, n_envs: int, n_agents: int, device: torch.device | Non
             index = torch.as_tensor(list(spec) if isinstance(spec, Iterable) else [spec])
         index = index.to(torch.int64).reshape(-1)
         if index.numel() and (index.min() < 0 or index.max() >= n_agents):
-            raise ValueError(f"agent indices must lie in [0, {n_agents}), got {index.tolist()}")
+            raise ConfigError(f"agent indices must lie in [0, {n_agents}), got {index.tolist()}")
         mask = torch.zeros(n_agents, dtype=torch.bool)
         mask[index] = True
     if mask.shape == (n_agents,):
         mask = mask.expand(n_envs, n_agents)
     if mask.shape != (n_envs, n_agents):
-        raise ValueError(
+        raise ConfigError(
             f"an agent mask must be [N] = [{n_agents}] or [B, N] = [{n_envs}, {n_agents}], "
             f"got {list(mask.shape)}"
         )
@@ -189,7 +190,7 @@ class HistoryBuffer:
         """Replace the buffer with real histories ``[B, N, L >= length, 2]`` ending now."""
         h = expand_histories(histories, sim.n_envs, sim.n_agents)
         if h.shape[-2] < self.length:
-            raise ValueError(f"need at least {self.length} frames per history, got {h.shape[-2]}")
+            raise ConfigError(f"need at least {self.length} frames per history, got {h.shape[-2]}")
         self.positions = h[..., -self.length :, :].clone()
         self.step = sim.step_count
 
@@ -242,7 +243,7 @@ class MixedPolicy:
 
     def __init__(self, groups: Sequence[tuple[Any, Any]], default: Any = None):
         if not groups:
-            raise ValueError("MixedPolicy needs at least one (agents, policy) group")
+            raise ConfigError("MixedPolicy needs at least one (agents, policy) group")
         self.groups = [(spec, policy) for spec, policy in groups]
         self.default = default
         self._masks: list[Tensor] | None = None
@@ -254,7 +255,7 @@ class MixedPolicy:
             masks = [agent_mask(spec, *shape, device=sim.device) for spec, _ in self.groups]
             total = torch.stack(masks).sum(0)
             if bool((total > 1).any()):
-                raise ValueError("MixedPolicy groups overlap: every slot belongs to one group")
+                raise ConfigError("MixedPolicy groups overlap: every slot belongs to one group")
             self._rest = total == 0
             self._masks, self._shape = masks, shape
         return self._masks

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.errors import ConfigError
 from nsp_env.models.crowd_model import NSPCrowdModel
 from nsp_env.models.cvae import AlphaCVAE
 from nsp_env.models.networks import NSPModel
@@ -123,7 +124,7 @@ class NSPPolicy(ForceModelPolicy):
         precision: str = "float32",
     ):
         if stochastic and cvae is None:
-            raise ValueError(
+            raise ConfigError(
                 "stochastic=True needs the CVAE; this checkpoint has none (train stage 'cvae')"
             )
         super().__init__(NSPParameterSource(model, window, precision))
@@ -157,7 +158,7 @@ class NSPPolicy(ForceModelPolicy):
 
     def _check(self, sim: CrowdSimulator) -> None:
         if abs(self.model.config.dt - sim.config.dt) > 1e-9:
-            raise ValueError(
+            raise ConfigError(
                 f"the NSP model was trained at dt = {self.model.config.dt} s; run the crowd at "
                 f"that time step (CrowdConfig.dt is {sim.config.dt} s)"
             )

@@ -41,6 +41,7 @@ import torch
 from torch import Tensor
 
 from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.errors import ConfigError
 from nsp_env.scenes.scene import Scene
 from policies.base import HistoryBuffer, clip_norm, reach_acceleration
 
@@ -113,11 +114,11 @@ class PredictorPolicy:
         if not callable(predictor):
             raise TypeError(f"predictor must be callable, got {type(predictor).__name__}")
         if replan_every < 1:
-            raise ValueError(f"replan_every must be at least 1, got {replan_every}")
+            raise ConfigError(f"replan_every must be at least 1, got {replan_every}")
         if sample not in SAMPLE_MODES:
-            raise ValueError(f"sample must be one of {SAMPLE_MODES}, got {sample!r}")
+            raise ConfigError(f"sample must be one of {SAMPLE_MODES}, got {sample!r}")
         if units not in ("px", "m"):
-            raise ValueError(f"units must be 'px' or 'm', got {units!r}")
+            raise ConfigError(f"units must be 'px' or 'm', got {units!r}")
         self.predictor = predictor
         self.replan_every = int(replan_every)
         self.sample = sample
@@ -206,7 +207,7 @@ class PredictorPolicy:
         future = self._one_future(out, rows.shape[0]) / scale
         if self.plan is None or self.plan.shape[2] != future.shape[1]:
             if self.plan is not None:
-                raise ValueError(
+                raise ConfigError(
                     f"the predictor's horizon changed from {self.plan.shape[2]} to "
                     f"{future.shape[1]} frames"
                 )
@@ -223,7 +224,7 @@ class PredictorPolicy:
         out = out.detach().to(torch.float32)
         if out.ndim == 4:
             if out.shape[0] != m or out.shape[-1] != 2:
-                raise ValueError(f"samples must be [M={m}, K, H, 2], got {list(out.shape)}")
+                raise ConfigError(f"samples must be [M={m}, K, H, 2], got {list(out.shape)}")
             k = out.shape[1]
             if self.sample == "mean":
                 out = out.mean(1)
@@ -233,17 +234,17 @@ class PredictorPolicy:
                 pick = torch.randint(k, (m,), generator=self.generator, device=out.device)
                 out = out[torch.arange(m, device=out.device), pick]
         if out.ndim != 3 or out.shape[0] != m or out.shape[-1] != 2:
-            raise ValueError(
+            raise ConfigError(
                 f"the predictor must return [M={m}, H, 2] futures or [M, K, H, 2] samples, "
                 f"got {list(out.shape)}"
             )
         if out.shape[1] < self.replan_every:
-            raise ValueError(
+            raise ConfigError(
                 f"the predictor's horizon ({out.shape[1]} frames) is shorter than "
                 f"replan_every={self.replan_every}"
             )
         if not bool(torch.isfinite(out).all()):
-            raise ValueError("the predictor returned NaN or infinite positions")
+            raise ConfigError("the predictor returned NaN or infinite positions")
         return out
 
 

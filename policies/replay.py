@@ -26,6 +26,7 @@ from torch import Tensor
 
 from nsp_env.datasets.windows import WindowBatch
 from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.errors import ConfigError
 from policies.base import reach_acceleration
 
 
@@ -44,11 +45,11 @@ class ReplayPolicy:
         if t.ndim == 3:
             t = t[None]
         if t.ndim != 4 or t.shape[-1] != 2 or t.shape[2] < 1:
-            raise ValueError(f"tracks must be [N, T, 2] or [B, N, T, 2], got {list(t.shape)}")
+            raise ConfigError(f"tracks must be [N, T, 2] or [B, N, T, 2], got {list(t.shape)}")
         if not 0 <= start_frame < t.shape[2]:
-            raise ValueError(f"start_frame={start_frame} outside the {t.shape[2]} track frames")
+            raise ConfigError(f"start_frame={start_frame} outside the {t.shape[2]} track frames")
         if after_end not in ("stop", "continue"):
-            raise ValueError(f"after_end must be 'stop' or 'continue', got {after_end!r}")
+            raise ConfigError(f"after_end must be 'stop' or 'continue', got {after_end!r}")
         self.tracks = t
         self.start_frame = int(start_frame)
         self.after_end = after_end
@@ -65,11 +66,11 @@ class ReplayPolicy:
     ) -> ReplayPolicy:
         """Replay a dataset batch's agents (``[A, 20, 2]`` px) in slots ``first_slot`` onwards."""
         if batch.units != "px":
-            raise ValueError("replayed windows must be in pixels (the scene's units)")
+            raise ConfigError("replayed windows must be in pixels (the scene's units)")
         a = batch.num_agents
         n = a + first_slot if n_agents is None else int(n_agents)
         if first_slot + a > n:
-            raise ValueError(f"{a} tracks from slot {first_slot} do not fit in {n} slots")
+            raise ConfigError(f"{a} tracks from slot {first_slot} do not fit in {n} slots")
         tracks = torch.full((n, batch.num_frames, 2), float("nan"))
         tracks[first_slot : first_slot + a] = batch.positions
         return cls(tracks, start_frame=start_frame, after_end=after_end)
@@ -91,7 +92,7 @@ class ReplayPolicy:
     def reset(self, sim: CrowdSimulator, agents: Tensor, generator: torch.Generator) -> None:
         shape = (sim.n_envs, sim.n_agents)
         if self.tracks.shape[1] != sim.n_agents or self.tracks.shape[0] not in (1, sim.n_envs):
-            raise ValueError(
+            raise ConfigError(
                 f"tracks are for {list(self.tracks.shape[:2])} (B, N) slots; the simulator has "
                 f"{list(shape)}"
             )

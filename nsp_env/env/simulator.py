@@ -165,7 +165,7 @@ class CrowdSimulator:
             max_desired_speed=None if cap is None else cap / mpp,
         )
         if abs(self.force_config.dt - self.config.dt) > 1e-12:
-            raise ValueError(
+            raise ConfigError(
                 f"force_config.dt = {self.force_config.dt} s differs from config.dt = "
                 f"{self.config.dt} s; set both to the same time step"
             )
@@ -183,7 +183,7 @@ class CrowdSimulator:
         self._background_fast = source is not None
         if source is not None:
             if crowd_model is not None and crowd_model is not source:
-                raise ValueError(
+                raise ConfigError(
                     "background_policy is a force-model policy whose parameter source becomes "
                     "the crowd model; do not also pass a different crowd_model"
                 )
@@ -243,12 +243,12 @@ class CrowdSimulator:
         if r.dim() == 0 or r.shape == (n,) or r.shape == (b, n):
             r = r.broadcast_to(b, n).contiguous()
         else:
-            raise ValueError(
+            raise ConfigError(
                 f"agent_radius_px must be a scalar, [N] = [{n}] or [B, N] = [{b}, {n}], "
                 f"got {list(r.shape)}"
             )
         if not (bool(torch.isfinite(r).all()) and bool((r > 0).all())):
-            raise ValueError("agent_radius_px must be finite and > 0")
+            raise ConfigError("agent_radius_px must be finite and > 0")
         self._radii64 = r  # float64 CPU, for the contact detector's exact test
         self.radii_px = r.to(self.device, torch.float32)
         first = float(r.reshape(-1)[0]) if r.numel() else self.crowd_radius_px

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from nsp_env.errors import ConfigError
+
 
 @dataclasses.dataclass(frozen=True)
 class ForceConfig:
@@ -35,13 +37,13 @@ class ForceConfig:
         for name in ("dt", "r_col", "r_env", "min_env_distance"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"ForceConfig.{name} must be a positive number, got {value}")
+                raise ConfigError(f"ForceConfig.{name} must be a positive number, got {value}")
         if not 0 < self.omega <= math.pi:
-            raise ValueError(f"ForceConfig.omega is a half-angle in (0, pi], got {self.omega}")
+            raise ConfigError(f"ForceConfig.omega is a half-angle in (0, pi], got {self.omega}")
         if self.max_neighbours < 1:
-            raise ValueError("ForceConfig.max_neighbours must be at least 1")
+            raise ConfigError("ForceConfig.max_neighbours must be at least 1")
         if self.lambda_weak < 0:
-            raise ValueError("ForceConfig.lambda_weak must be non-negative")
+            raise ConfigError("ForceConfig.lambda_weak must be non-negative")
 
 
 # Spec 9.6: per dataset column. Values in the pixel space the models were trained in.
@@ -61,7 +63,7 @@ def force_config_for(hyperparameter_set: str, **overrides: float) -> ForceConfig
         base = _HYPERPARAMETERS[hyperparameter_set]
     except KeyError:
         known = ", ".join(sorted(_HYPERPARAMETERS))
-        raise ValueError(
+        raise ConfigError(
             f"unknown hyperparameter set {hyperparameter_set!r}; known: {known}"
         ) from None
     return ForceConfig(**{**base, **overrides})

@@ -6,6 +6,8 @@ from typing import Protocol
 
 from torch import Tensor
 
+from nsp_env.errors import ConfigError
+
 
 class Integrator(Protocol):
     """Advances positions and velocities by one step under an acceleration."""
@@ -47,7 +49,7 @@ def check_stable_time_step(dt: float, source: object) -> None:
     """
     tau = getattr(source, "tau", None)
     if isinstance(tau, (int, float)) and not dt < 4 * tau / 3:
-        raise ValueError(
+        raise ConfigError(
             f"dt = {dt} s is at least 4/3 tau = {4 * tau / 3:.4g} s: semi-implicit Euler of the "
             "goal force F_goal = (v_des - v) / tau diverges there (positions overflow to inf "
             "near the arrival deadline); use dt < 4/3 tau (the paper: dt = 0.4 s, "
