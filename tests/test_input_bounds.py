@@ -387,3 +387,13 @@ def test_excerpt_is_bounded_and_cheap() -> None:
     assert len(text) <= 80 and time.perf_counter() - start < 0.1
     assert "..." in excerpt("x" * 10**7) and len(excerpt("x" * 10**7)) <= 80
     assert nsp_env.errors.NSPEnvError is NSPEnvError
+
+
+def test_lstm_predictor_shapes_checked_before_building(tmp_path: Path) -> None:
+    from nsp_env.models.deep_predictor import load_lstm_predictor
+    from nsp_env.models.registry import resolve_checkpoint
+
+    source = resolve_checkpoint("lstm_predictor")
+    bad = with_config(source, tmp_path / "wide.safetensors", hidden_dim=4096)
+    with pytest.raises(CheckpointError, match="tensors of the wrong shape"):
+        load_lstm_predictor(bad)

@@ -13,7 +13,12 @@ from safetensors.torch import load_file, save_file
 
 from nsp_env.goals import endpoint_cvae, unet
 from nsp_env.io import atomic_write
-from nsp_env.models.checkpoint import CheckpointError, _state_mismatch, read_header
+from nsp_env.models.checkpoint import (
+    CheckpointError,
+    _state_mismatch,
+    check_shapes_first,
+    read_header,
+)
 
 SCHEMA_VERSION = 1
 
@@ -70,8 +75,12 @@ def load_goal_sampler(
     config_cls, model_cls = GOAL_MODELS[fmt]
     try:
         config = config_cls.from_dict(json.loads(meta["config"]))
+    except (KeyError, ValueError, TypeError) as err:
+        raise CheckpointError(f"{path}: unreadable goal-sampler checkpoint ({err})") from None
+    check_shapes_first(path, lambda: model_cls(config))  # before allocating the real model
+    try:
         tensors = load_file(str(path))
-    except (KeyError, ValueError, TypeError, SafetensorError, OSError) as err:
+    except (SafetensorError, OSError, ValueError) as err:
         raise CheckpointError(f"{path}: unreadable goal-sampler checkpoint ({err})") from None
     model = model_cls(config)
     mismatch = _state_mismatch(model.state_dict(), tensors, "")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +168,30 @@ def _header_shapes(header: dict[str, Any], prefix: str) -> dict[str, torch.Size]
     return shapes
 
 
+def check_shapes_first(path: Path, build: Callable[[], torch.nn.Module], prefix: str = "") -> None:
+    """Build the architecture on torch's meta device (no memory) and compare its tensor shapes
+    with the header's, before any weight is read or a real module allocated: a small file
+    whose header claims a huge model is refused without allocating it."""
+    try:
+        with torch.device("meta"):
+            skeleton = build()
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(
+            f"{path}: its model config cannot build a model ({type(err).__name__}: "
+            f"{str(err)[:200]}); the header was edited or written by an incompatible version"
+        ) from None
+    try:
+        shapes = _header_shapes(_read_full_header(path), prefix)
+    except ValueError as err:
+        raise CheckpointError(f"{path} is corrupt: {err}") from None
+    problems = _state_mismatch(skeleton.state_dict(), shapes, prefix)
+    if problems:
+        raise CheckpointError(
+            f"{path}: weights do not match the architecture in its own config: {problems}; "
+            "the file was edited or written by an incompatible version"
+        )
+
+
 def _shape(value: torch.Tensor | torch.Size) -> torch.Size:
     return value if isinstance(value, torch.Size) else value.shape
 
@@ -230,29 +255,9 @@ def load_nsp(
             "edited or written by an incompatible version: retrain or re-export it"
         ) from None
     has_cvae = meta.get("has_cvae") == "True"
-    try:
-        # The architecture on the meta device first (no memory): the header's shapes must
-        # match it before any weight is read or any real module allocated.
-        with torch.device("meta"):
-            skeletons = {"nsp.": NSPModel(config), "cvae.": AlphaCVAE(config) if has_cvae else None}
-    except (TypeError, ValueError, RuntimeError) as err:
-        raise CheckpointError(
-            f"{path}: its model config cannot build a model ({type(err).__name__}: "
-            f"{str(err)[:200]}); the header was edited or written by an incompatible version"
-        ) from None
-    for prefix, skeleton in skeletons.items():
-        if skeleton is None:
-            continue
-        try:
-            shapes = _header_shapes(header, prefix)
-        except ValueError as err:
-            raise CheckpointError(f"{path} is corrupt: {err}") from None
-        problems = _state_mismatch(skeleton.state_dict(), shapes, prefix)
-        if problems:
-            raise CheckpointError(
-                f"{path}: weights do not match the architecture in its own config: {problems}; "
-                "the file was edited or written by an incompatible version"
-            )
+    check_shapes_first(path, lambda: NSPModel(config), "nsp.")
+    if has_cvae:
+        check_shapes_first(path, lambda: AlphaCVAE(config), "cvae.")
     try:
         tensors = load_file(str(path), device=str(device))
     except (SafetensorError, OSError, ValueError) as err:

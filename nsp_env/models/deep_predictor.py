@@ -32,7 +32,12 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
-from nsp_env.models.checkpoint import CheckpointError, atomic_write, read_header
+from nsp_env.models.checkpoint import (
+    CheckpointError,
+    atomic_write,
+    check_shapes_first,
+    read_header,
+)
 from nsp_env.models.dict_config import DictConfig
 
 FORMAT = "nsp-env/lstm-predictor"
@@ -147,8 +152,12 @@ def load_lstm_predictor(
         )
     try:
         config = LSTMPredictorConfig.from_dict(json.loads(meta["config"]))
+    except (KeyError, ValueError, TypeError) as err:
+        raise CheckpointError(f"{path}: unreadable LSTM predictor checkpoint: {err}") from None
+    check_shapes_first(path, lambda: LSTMPredictor(config))  # before allocating the real model
+    try:
         tensors = load_file(str(path), device=str(device))
-    except (KeyError, ValueError, TypeError, SafetensorError, OSError) as err:
+    except (SafetensorError, OSError, ValueError) as err:
         raise CheckpointError(f"{path}: unreadable LSTM predictor checkpoint: {err}") from None
     model = LSTMPredictor(config).to(device)
     try:
