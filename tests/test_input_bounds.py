@@ -397,3 +397,19 @@ def test_lstm_predictor_shapes_checked_before_building(tmp_path: Path) -> None:
     bad = with_config(source, tmp_path / "wide.safetensors", hidden_dim=4096)
     with pytest.raises(CheckpointError, match="tensors of the wrong shape"):
         load_lstm_predictor(bad)
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        ("metres_per_pixel: 1.0e-300", "below 0.001 m/px.*not pixels per metre"),
+        ("metres_per_pixel: 25.0", "above 10 m/px"),
+        ("metres_per_pixel: 0.04\nagent_radius_px: 1.0e+300", "above 40 px, the map's size"),
+        ("metres_per_pixel: 0.04\nboundary_width_px: 1.0e+12", "above 40 px, the map's size"),
+    ],
+)
+def test_scene_number_magnitudes_bounded(tmp_path: Path, line: str, message: str) -> None:
+    # Finite but absurd scales made radii of 10^299 px (and inf forces) before.
+    text = f"map: map.png\n{line}\nlabels: {{0: free}}\n"
+    with pytest.raises(SceneError, match=message):
+        load_scene(write_scene(tmp_path, text, np.zeros((30, 40), np.uint8)))

@@ -52,6 +52,9 @@ DEFAULT_COLOURS: dict[Terrain, tuple[int, int, int]] = {
 }
 #: Columns of spec table 9.6.
 HYPERPARAMETER_SETS: tuple[str, ...] = ("sdd", "eth", "hotel", "univ", "zara1", "zara2")
+#: Scales a map may have, m/px: 1 mm to 10 m a pixel (SDD about 0.04, ETH/UCY maps 0.02-0.05).
+MIN_METRES_PER_PIXEL = 1e-3
+MAX_METRES_PER_PIXEL = 10.0
 #: Width of the "boundary" spawn/goal band when the file gives no boundary_width_px, metres.
 DEFAULT_BOUNDARY_M = 2.4
 #: Default agent radius: the paper's 15 px for SDD-trained parameters, else 0.2 m.
@@ -88,10 +91,14 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _positive(data: Mapping[str, Any], key: str, err: _Reporter) -> float:
+def _positive(
+    data: Mapping[str, Any], key: str, err: _Reporter, upper: float | None = None, why: str = ""
+) -> float:
     value = data[key]
     if not _is_number(value) or not math.isfinite(value) or value <= 0:
         raise err(f"{key} must be a positive number, got {excerpt(value)} ({type(value).__name__})")
+    if upper is not None and value > upper:
+        raise err(f"{key} = {excerpt(value)} is above {upper:g}{why}")
     return float(value)
 
 
@@ -293,7 +300,15 @@ def load_custom_scene(path: str | os.PathLike, max_map_pixels: int | None = None
         raise err(f"map must be the path to a label PNG, got {excerpt(data['map'])}")
     map_path = path.parent / data["map"]
     labels = read_label_png(map_path, err, max_map_pixels)
-    mpp = _positive(data, "metres_per_pixel", err)
+    mpp = _positive(
+        data, "metres_per_pixel", err, MAX_METRES_PER_PIXEL, " m/px (one pixel a block)"
+    )
+    if mpp < MIN_METRES_PER_PIXEL:
+        raise err(
+            f"metres_per_pixel = {mpp:g} is below {MIN_METRES_PER_PIXEL:g} m/px; the scale is "
+            "metres per pixel (SDD: about 0.04), not pixels per metre"
+        )
+    size = max(labels.shape)
     specs = _label_specs(data["labels"], err)
 
     undeclared = sorted({int(v) for v in np.unique(labels)} - set(specs))
@@ -318,16 +333,17 @@ def load_custom_scene(path: str | os.PathLike, max_map_pixels: int | None = None
     if "agent_radius_m" in data and "agent_radius_px" in data:
         raise err("give agent_radius_m or agent_radius_px, not both")
     if "agent_radius_px" in data:
-        radius_px = _positive(data, "agent_radius_px", err)
+        radius_px = _positive(data, "agent_radius_px", err, size, " px, the map's size")
     elif "agent_radius_m" in data:
-        radius_px = _positive(data, "agent_radius_m", err) / mpp
+        radius_px = _positive(data, "agent_radius_m", err, size * mpp, " m, the map's size")
+        radius_px /= mpp
     elif hyper == "sdd":
         radius_px = DEFAULT_AGENT_RADIUS_SDD_PX
     else:
         radius_px = DEFAULT_AGENT_RADIUS_M / mpp
 
     if "boundary_width_px" in data:
-        band_px = _positive(data, "boundary_width_px", err)
+        band_px = _positive(data, "boundary_width_px", err, size, " px, the map's size")
         band_px = max(1, round(band_px))
     else:
         band_px = max(1, round(DEFAULT_BOUNDARY_M / mpp))
