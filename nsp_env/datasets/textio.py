@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from nsp_env.datasets.errors import DatasetError, require_file
+from nsp_env.errors import excerpt
 
 
 def _nonblank_line_numbers(text: str) -> np.ndarray:
@@ -35,7 +36,7 @@ def _find_bad_line(text: str, ncols: int) -> tuple[int, str, str]:
             try:
                 float(c)
             except ValueError:
-                return i, line, f"{c!r} is not a number"
+                return i, line, f"{excerpt(c)} is not a number"
     return 0, "", "unparseable content"
 
 
@@ -82,7 +83,10 @@ def read_table(
     except ValueError:
         line, content, why = _find_bad_line(text, ncols)
         raise DatasetError(
-            f"malformed {what} line ({why}): {content.strip()!r}", path, line=line, fix=fix
+            f"malformed {what} line ({why}): {excerpt(content.strip(), 200)}",
+            path,
+            line=line,
+            fix=fix,
         ) from None
     lines = _nonblank_line_numbers(text)
     if table.shape[1] != ncols:
