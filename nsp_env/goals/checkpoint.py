@@ -77,7 +77,9 @@ def load_goal_sampler(
         config = config_cls.from_dict(json.loads(meta["config"]))
     except (KeyError, ValueError, TypeError) as err:
         raise CheckpointError(f"{path}: unreadable goal-sampler checkpoint ({err})") from None
-    check_shapes_first(path, lambda: model_cls(config))  # before allocating the real model
+    check_shapes_first(
+        path, lambda: model_cls(config), mismatch="weights do not match its config"
+    )  # before allocating the real model
     try:
         tensors = load_file(str(path))
     except (SafetensorError, OSError, ValueError) as err:

@@ -168,7 +168,12 @@ def _header_shapes(header: dict[str, Any], prefix: str) -> dict[str, torch.Size]
     return shapes
 
 
-def check_shapes_first(path: Path, build: Callable[[], torch.nn.Module], prefix: str = "") -> None:
+def check_shapes_first(
+    path: Path,
+    build: Callable[[], torch.nn.Module],
+    prefix: str = "",
+    mismatch: str = "weights do not match the architecture in its own config",
+) -> None:
     """Build the architecture on torch's meta device (no memory) and compare its tensor shapes
     with the header's, before any weight is read or a real module allocated: a small file
     whose header claims a huge model is refused without allocating it."""
@@ -187,8 +192,8 @@ def check_shapes_first(path: Path, build: Callable[[], torch.nn.Module], prefix:
     problems = _state_mismatch(skeleton.state_dict(), shapes, prefix)
     if problems:
         raise CheckpointError(
-            f"{path}: weights do not match the architecture in its own config: {problems}; "
-            "the file was edited or written by an incompatible version"
+            f"{path}: {mismatch}: {problems}; the file was edited or written by an "
+            "incompatible version"
         )
 
 

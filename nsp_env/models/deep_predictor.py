@@ -154,7 +154,9 @@ def load_lstm_predictor(
         config = LSTMPredictorConfig.from_dict(json.loads(meta["config"]))
     except (KeyError, ValueError, TypeError) as err:
         raise CheckpointError(f"{path}: unreadable LSTM predictor checkpoint: {err}") from None
-    check_shapes_first(path, lambda: LSTMPredictor(config))  # before allocating the real model
+    check_shapes_first(
+        path, lambda: LSTMPredictor(config), mismatch="weights do not match its config"
+    )  # before allocating the real model
     try:
         tensors = load_file(str(path), device=str(device))
     except (SafetensorError, OSError, ValueError) as err:
