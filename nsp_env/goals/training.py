@@ -33,6 +33,7 @@ from nsp_env.training.trainer import (
     budget_spent,
     log_epoch,
     resume_state,
+    resumed_wall_s,
     save_last_state,
     truncate_csv_log,
 )
@@ -158,6 +159,7 @@ def train_goal_sampler(
         start, best = int(state["epoch"]) + 1, json.loads(state["best"])
         print(f"resuming goal sampler at epoch {start} (best so far {best})")
     truncate_csv_log(log_path, start)
+    wall_before = resumed_wall_s(state, log_path)
     train_sampler, val_sampler = GoalSampler(model, train_scenes), GoalSampler(model, val_scenes)
     history = train.positions[:, : model.config.obs_len]
     goal_px = train.goals_oracle
@@ -186,13 +188,13 @@ def train_goal_sampler(
             "epoch": epoch,
             "train_loss": sum(losses) / len(losses),
             "val_goal_error_px": val_error,
-            "wall_s": round(time.perf_counter() - started, 1),
+            "wall_s": round(wall := wall_before + time.perf_counter() - started, 1),
         }
         log_epoch(log_path, row)
         if val_error < best["val_goal_error_px"]:
             best = {"val_goal_error_px": val_error, "epoch": epoch}
             save_goal_sampler(best_path, model, card={**(card or {}), **best})
-        save_last_state(last, epoch, best, optimiser, model=model.state_dict())
+        save_last_state(last, epoch, best, optimiser, wall_s=wall, model=model.state_dict())
         if budget_spent(started, config.max_minutes, epoch):
             break
     if isinstance(model, EndpointCVAE):

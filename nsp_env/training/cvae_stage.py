@@ -29,6 +29,7 @@ from nsp_env.training.trainer import (
     budget_spent,
     log_epoch,
     resume_state,
+    resumed_wall_s,
     save_last_state,
     truncate_csv_log,
 )
@@ -108,6 +109,7 @@ def train_cvae(
         optimiser.load_state_dict(state["optimiser"])
         start, best = int(state["epoch"]) + 1, json.loads(state["best"])
     truncate_csv_log(log_path, start)
+    wall_before = resumed_wall_s(state, log_path)
     started = time.perf_counter()
     for epoch in range(start, epochs):
         cvae.train()
@@ -128,7 +130,7 @@ def train_cvae(
             "epoch": epoch,
             "train_loss": sum(losses) / len(losses),
             "val_loss": val_loss,
-            "wall_s": round(time.perf_counter() - started, 1),
+            "wall_s": round(wall := wall_before + time.perf_counter() - started, 1),
         }
         log_epoch(log_path, row)
         if val_loss < best["val_loss"]:
@@ -147,7 +149,7 @@ def train_cvae(
                     },
                 },
             )
-        save_last_state(last, epoch, best, optimiser, cvae=cvae.state_dict())
+        save_last_state(last, epoch, best, optimiser, wall_s=wall, cvae=cvae.state_dict())
         if budget_spent(started, max_minutes, epoch):
             break
     return best

@@ -18,6 +18,7 @@ from nsp_env.models.checkpoint import load_nsp
 from nsp_env.models.config import NSPConfig
 from nsp_env.models.networks import NSPModel
 from nsp_env.training.data import collision_distances, first_windows, load_training_data
+from nsp_env.training.options import check_training_options
 from nsp_env.training.trainer import StageConfig, train_stage
 
 #: Defaults per dataset and stage: epochs, lr, agents per update, wall-time budget (minutes).
@@ -82,7 +83,17 @@ def run_training(
     ``refit``: stages 1 and 2 train on the training and validation videos together for exactly
     ``epochs`` epochs (chosen beforehand on a run that held the validation videos out) and keep
     the last epoch; no test data is involved in either choice.
+
+    Every option is checked before the data load, so a bad one leaves no file behind. ``seed``
+    seeds torch's global RNG before the model is built (its initial weights), the shuffling
+    and augmentation of each epoch (seed + epoch) and the CVAEs' noise: the same command gives
+    bitwise-identical weights (at the same ``torch.get_num_threads()``).
     """
+    out = Path(out)
+    check_training_options(
+        out, stage, dataset, fold, epochs, lr, batch_agents, max_minutes, seed, limit_agents,
+        collision_weight, crowd_weight, goal_model, kl_weight,
+    )  # fmt: skip
     if refit and (epochs is None or stage not in ("goal", "collision")):
         raise ValueError(
             "--refit trains one stage (--stage goal or collision) for a fixed --epochs, the "
@@ -149,6 +160,8 @@ def run_training(
         )
         return
     atomic_write_text(out / "run.json", json.dumps(run_info, indent=2))
+    # The initial weights are the first draws of the run: seed them, or every run differs.
+    torch.manual_seed(seed)
     model = NSPModel(NSPConfig.for_dataset(fold or dataset))
     for name in stages:
         if name == "cvae":

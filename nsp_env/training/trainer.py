@@ -115,18 +115,45 @@ def log_epoch(path: Path, row: dict) -> None:
 
 
 def save_last_state(
-    last: Path, epoch: int, best: dict, optimiser: torch.optim.Optimizer, **weights: dict
+    last: Path,
+    epoch: int,
+    best: dict,
+    optimiser: torch.optim.Optimizer,
+    *,
+    wall_s: float = 0.0,
+    **weights: dict,
 ) -> None:
     """Write ``last.pt`` atomically: the ``weights`` state dicts by name, the optimiser, the
-    epoch, the best score so far and torch's global RNG state (see `resume_state`)."""
+    epoch, the best score so far, the stage's wall time so far (s, see `resumed_wall_s`) and
+    torch's global RNG state (see `resume_state`)."""
     state = {
         **weights,
         "optimiser": optimiser.state_dict(),
         "epoch": epoch,
         "best": json.dumps(best),
+        "wall_s": float(wall_s),
         "torch_rng": torch.get_rng_state(),
     }
     atomic_write(last, lambda tmp: torch.save(state, tmp))
+
+
+def resumed_wall_s(state: dict | None, log_path: Path) -> float:
+    """Wall time already spent on the epochs a resumed run keeps, s, so that log.csv's
+    ``wall_s`` goes on from there instead of restarting at 0 (the epoch a kill cut short is
+    not counted). From ``last.pt``; for one written before it held the time, the last row of
+    the (already truncated) log; 0 for a fresh run."""
+    if state is None:
+        return 0.0
+    if "wall_s" in state:
+        return float(state["wall_s"])
+    if not log_path.exists():
+        return 0.0
+    with open(log_path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    try:
+        return float(rows[-1]["wall_s"]) if rows else 0.0
+    except (KeyError, ValueError):
+        return 0.0
 
 
 def budget_spent(started: float, max_minutes: float, epoch: int) -> bool:
@@ -332,6 +359,7 @@ def train_stage(
         start_epoch, best = int(state["epoch"]) + 1, json.loads(state["best"])
         print(f"resuming {config.stage} stage at epoch {start_epoch} (best so far {best})")
     truncate_csv_log(log_path, start_epoch)
+    wall_before = resumed_wall_s(state, log_path)
     forces = stage_forces(config.stage)
     started = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
@@ -380,13 +408,13 @@ def train_stage(
             **({"val_intrusion_px": val_intrusion} if weight > 0 else {}),
             **crowd_row,
             "k_env": float(model.k_env),
-            "wall_s": round(time.perf_counter() - started, 1),
+            "wall_s": round(wall := wall_before + time.perf_counter() - started, 1),
         }
         log_epoch(log_path, row)
         if config.select == "last" or score < best.get("val_score", best["val_ade"]):
             best = {"val_ade": val_ade, "val_fde": val_fde, "val_score": score, "epoch": epoch}
             save_nsp(best_path, model, card={**(card or {}), "stage": config.stage, **best})
-        save_last_state(last, epoch, best, optimiser, model=model.state_dict())
+        save_last_state(last, epoch, best, optimiser, wall_s=wall, model=model.state_dict())
         if budget_spent(started, config.max_minutes, epoch):
             break
     return best
