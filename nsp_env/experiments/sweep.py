@@ -13,6 +13,10 @@ with one thread), whether it ran in this process, in a local worker process or o
 * Ray (``use_ray=True``): one ``@ray.remote(num_cpus=1)`` task per cell, joining the cluster at
   ``ray_address`` or starting a local one (``ray.init()``) unless Ray is already initialised.
 
+Worker processes die with the process that started them, also when it is killed with SIGKILL
+(`nsp_env.experiments.fate`): pool workers watch their parent, and a local Ray instance started
+here is guarded by a reaper process. A cluster joined at ``ray_address`` is not ours to stop.
+
 Scripts that call `run_grid` with ``workers > 1`` need the usual ``if __name__ == "__main__":``
 guard (the ``spawn`` workers import the main module).
 
@@ -98,9 +102,12 @@ def _import_ray():
     return ray
 
 
-def _init_worker() -> None:
+def _init_worker(parent_pid: int) -> None:
     import torch
 
+    from nsp_env.experiments.fate import die_with_parent
+
+    die_with_parent(parent_pid)  # a killed sweep leaves no worker behind
     torch.set_num_threads(1)
 
 
@@ -324,7 +331,10 @@ def _run_in_processes(pending: dict[str, dict], finish, workers: int) -> None:
 
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(
-        max_workers=min(workers, len(pending)), mp_context=context, initializer=_init_worker
+        max_workers=min(workers, len(pending)),
+        mp_context=context,
+        initializer=_init_worker,
+        initargs=(os.getpid(),),
     ) as pool:
         futures = {pool.submit(_execute_stamped, c): key for key, c in pending.items()}
         try:
@@ -340,12 +350,17 @@ def _run_in_processes(pending: dict[str, dict], finish, workers: int) -> None:
 
 
 def _run_on_ray(pending: dict[str, dict], finish, workers: int, address: str | None) -> None:
+    from nsp_env.experiments.fate import start_reaper, stop_reaper
+
     ray = _import_ray()
-    started_here = False
+    started_here, reaper = False, None
     if not ray.is_initialized():
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
+            # Ray's raylet and workers share this process's fate, its agents do not: the
+            # reaper kills what is left of the local instance if this process is killed.
+            reaper = start_reaper()
             ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
         started_here = True
     try:
@@ -364,3 +379,4 @@ def _run_on_ray(pending: dict[str, dict], finish, workers: int, address: str | N
     finally:
         if started_here:
             ray.shutdown()
+        stop_reaper(reaper)
