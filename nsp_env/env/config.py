@@ -89,6 +89,11 @@ class CrowdConfig:
             (opt-in, for CPUs with AMX / AVX512-BF16: 1.5-2x faster steps from N = 1000 or
             B = 8 up, none at N <= 200; theta within bf16 rounding; state and outputs stay
             float32; docs/performance.md).
+        deterministic: True runs every ``reset``, ``step`` and ``observe`` of the simulator on
+            one torch thread, so that an episode is bitwise the same whatever
+            ``torch.get_num_threads()`` is (CPU matrix products sum in another order with
+            more threads; `nsp_env.env.threads`). False (default) uses the caller's thread
+            count: episodes are bitwise identical for the same seed and thread count only.
     """
 
     n_agents: int = 50
@@ -103,6 +108,7 @@ class CrowdConfig:
     walls: Literal["solid", "none"] = "solid"
     dt: float = 0.4
     network_precision: Literal["float32", "bfloat16"] = "float32"
+    deterministic: bool = False
     spawn: SpawnConfig = dataclasses.field(default_factory=SpawnConfig)
     observation: ObservationConfig = dataclasses.field(default_factory=ObservationConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
@@ -128,6 +134,8 @@ class CrowdConfig:
             raise ValueError(
                 f"network_precision must be 'float32' or 'bfloat16', got {self.network_precision!r}"
             )
+        if not isinstance(self.deterministic, bool):
+            raise ValueError(f"deterministic must be True or False, got {self.deterministic!r}")
         for name in ("goal_radius_m", "max_acceleration_mps2", "dt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -18,6 +18,7 @@ from torch import Tensor
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.observation import RayCaster, build_observations, observation_size
 from nsp_env.env.spawning import SpawnSampler
+from nsp_env.env.threads import pinned_when_deterministic
 from nsp_env.physics.config import ForceConfig, force_config_for
 from nsp_env.physics.contacts import ContactDetector, ContactLedger, ContactMode
 from nsp_env.physics.environment import ObstacleField
@@ -275,6 +276,7 @@ class CrowdSimulator:
         self.generator.manual_seed(int(seed))
         self._seeded = True
 
+    @pinned_when_deterministic
     def reset(
         self,
         seed: int | None = None,
@@ -343,6 +345,7 @@ class CrowdSimulator:
             self.warm_start(history)
         return self.state
 
+    @pinned_when_deterministic
     def warm_start(self, histories: Tensor) -> None:
         """Warm the background policy and the crowd model up on observed positions
         ``[B, N, L, 2]`` px ending at the current state (those without a ``warm_start`` keep
@@ -409,12 +412,14 @@ class CrowdSimulator:
         return velocity, time_left.clamp_min(self.config.dt)
 
     # -- stepping --------------------------------------------------------------------------
+    @pinned_when_deterministic
     def observe(self) -> Tensor:
         """``[B, N, D]`` observations of the current state (layout in `nsp_env.env.observation`)."""
         return build_observations(
             self._require_state(), self.rays, self.metres_per_pixel, self.config.observation
         )
 
+    @pinned_when_deterministic
     def step(
         self,
         control: Tensor | None = None,
