@@ -94,7 +94,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "together for exactly --epochs epochs and keep the last one (choose --epochs on a run "
         "that held the validation videos out; its validation columns are then in-sample)",
     )
-    p.add_argument("--seed", type=seed_value, default=0)
+    p.add_argument(
+        "--seed",
+        type=seed_value,
+        default=0,
+        help="seeds the initial weights, each epoch's shuffling and augmentation and the CVAE "
+        "noise: the same command gives bitwise-identical weights at the same --threads",
+    )
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
     p.add_argument(
         "--limit-agents",

@@ -129,6 +129,9 @@ def run_training(
         "dataset": dataset,
         "fold": fold,
         "torch": torch.__version__,
+        # Weights are bitwise reproducible at the same seed and thread count (matrix products
+        # sum in another order on more threads).
+        "torch_threads": torch.get_num_threads(),
         "python": platform.python_version(),
         "train_agents": train.num_agents,
         "val_agents": val.num_agents,
