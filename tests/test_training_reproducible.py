@@ -195,3 +195,13 @@ def test_train_command_twice_gives_identical_weights(tmp_path: Path, data_root: 
     assert files["a"].keys() == files["b"].keys()
     for key in files["a"]:
         assert torch.equal(files["a"][key], files["b"][key]), key
+
+
+def test_resumed_wall_clock_of_older_checkpoints_comes_from_the_log(tmp_path) -> None:
+    """A last.pt written before it held the wall time: the last kept log row's wall_s."""
+    log = tmp_path / "log.csv"
+    for epoch, wall in ((0, 12.5), (1, 30.0)):
+        trainer.append_csv_row(log, {"epoch": epoch, "wall_s": wall})
+    assert trainer.resumed_wall_s({"epoch": 1}, log) == 30.0
+    assert trainer.resumed_wall_s({"epoch": 1, "wall_s": 31.25}, log) == 31.25
+    assert trainer.resumed_wall_s(None, log) == 0.0  # a fresh run
