@@ -73,7 +73,10 @@ class CrowdConfig:
     Attributes:
         n_agents: N pedestrians per environment.
         max_steps: episode truncation, steps of ``dt`` (300 x 0.4 s = 2 min).
-        goal_radius_m: an agent within this distance of its goal has arrived, m.
+        goal_radius_m: an agent whose step comes within this distance of its goal has arrived, m.
+        arrival: "swept" (the step's segment p(t) -> p(t + dt) meets the goal disc: a fast
+            agent cannot jump over it) or "endpoint" (only the step's end point is tested, the
+            behaviour before swept arrival); `nsp_env.task.arrival`.
         on_goal: "leave" (the agent terminates and leaves the scene) or "respawn" (it gets a new
             goal and walks on; for long runs).
         max_acceleration_mps2: bound of the action space (acceleration), m/s^2.
@@ -94,6 +97,7 @@ class CrowdConfig:
     n_agents: int = 50
     max_steps: int = 300
     goal_radius_m: float = 0.6
+    arrival: Literal["swept", "endpoint"] = "swept"
     on_goal: Literal["leave", "respawn"] = "leave"
     max_acceleration_mps2: float = 5.0
     action_out_of_bounds: Literal["clip", "error"] = "clip"
@@ -114,6 +118,8 @@ class CrowdConfig:
             raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
         if self.on_goal not in ("leave", "respawn"):
             raise ValueError(f"on_goal must be 'leave' or 'respawn', got {self.on_goal!r}")
+        if self.arrival not in ("swept", "endpoint"):
+            raise ValueError(f"arrival must be 'swept' or 'endpoint', got {self.arrival!r}")
         if self.action_out_of_bounds not in ("clip", "error"):
             raise ValueError(
                 f"action_out_of_bounds must be 'clip' or 'error', got {self.action_out_of_bounds!r}"

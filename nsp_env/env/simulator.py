@@ -9,6 +9,7 @@ metres in observations and rewards.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,6 +28,7 @@ from nsp_env.physics.state import CrowdState
 from nsp_env.physics.step import Forces, StepResult, step
 from nsp_env.physics.walls import WallConstraint
 from nsp_env.scenes.scene import Scene
+from nsp_env.task import navigation_reward, reached_goal
 
 if TYPE_CHECKING:  # policies.base imports this module; the protocol is only needed for types
     from policies.base import Policy
@@ -343,6 +345,73 @@ class CrowdSimulator:
             self.warm_start(history)
         return self.state
 
+    def reset_envs(
+        self, env_mask: Tensor, generators: Sequence[torch.Generator] | None = None
+    ) -> CrowdState:
+        """Start new episodes in the environments of ``env_mask`` (``[B]`` bool) only.
+
+        The other environments keep their state, crowd-model memory and contact ledger; a
+        vector env resets finished episodes this way while the rest run on. The reset
+        environments get fresh starts, goals and start velocities as `reset` draws them, from
+        ``generators[b]`` for environment b when given (per-environment seeds), else from the
+        simulator's generator.
+        """
+        state = self._require_state()
+        mask = torch.as_tensor(env_mask, dtype=torch.bool, device=self.device)
+        if mask.shape != (self.n_envs,):
+            raise ValueError(f"env_mask must be [B] = [{self.n_envs}] bool, got {list(mask.shape)}")
+        if generators is not None and len(generators) != self.n_envs:
+            raise ValueError(
+                f"give one generator per environment ({self.n_envs}), got {len(generators)}"
+            )
+        envs = mask.nonzero().squeeze(-1)
+        if len(envs) == 0:
+            return state
+        draws = (
+            [self._spawn(envs, self.generator)]
+            if generators is None
+            else [self._spawn(e.reshape(1), generators[int(e)]) for e in envs]
+        )
+        position, goal, velocity, time_left = (torch.cat(part) for part in zip(*draws, strict=True))
+        fields = {
+            "position": state.position.clone(),
+            "velocity": state.velocity.clone(),
+            "goal": state.goal.clone(),
+            "time_left": state.time_left.clone(),
+            "alive": state.alive.clone(),
+        }
+        fields["position"][envs] = position
+        fields["velocity"][envs] = velocity
+        fields["goal"][envs] = goal
+        fields["time_left"][envs] = time_left
+        fields["alive"][envs] = True
+        self.state = state.replace(**fields)
+        self.ledger.reset(mask)
+        if self._last_colliding is not None:
+            self._last_colliding = self._last_colliding & ~mask[:, None]
+        # The crowd model (a fast-path policy's own source) restarts only these environments.
+        self.crowd_model.reset(self.state, mask)
+        if self.background_policy is not None and not self._background_fast:
+            agents = mask[:, None].expand(self.n_envs, self.n_agents) & self.state.alive
+            self.background_policy.reset(self, agents, self.generator)
+        return self.state
+
+    def _spawn(self, envs: Tensor, generator: torch.Generator) -> tuple[Tensor, ...]:
+        """Starts, goals, start velocities and deadlines for the environments ``envs``."""
+        spawn = self.config.spawn
+        radius = self.radius_px if self.uniform_radius else self.radii_px[envs]
+        position = self.spawner.positions(
+            len(envs), self.n_agents, spawn.separation_radii * radius, generator
+        )
+        goal = self.spawner.goals(
+            position,
+            spawn.min_goal_distance_fraction * self.spawner.diagonal_px,
+            spawn.candidates,
+            generator,
+        )
+        velocity, time_left = self._start_motion(position, goal, generator=generator)
+        return position, goal, velocity, time_left
+
     def warm_start(self, histories: Tensor) -> None:
         """Warm the background policy and the crowd model up on observed positions
         ``[B, N, L, 2]`` px ending at the current state (those without a ``warm_start`` keep
@@ -385,11 +454,16 @@ class CrowdSimulator:
         return t
 
     def _start_motion(
-        self, position: Tensor, goal: Tensor, velocity: Tensor | None = None
+        self,
+        position: Tensor,
+        goal: Tensor,
+        velocity: Tensor | None = None,
+        generator: torch.Generator | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Start velocity (``velocity`` if given, else towards the goal at a sampled speed)
         and arrival deadline (the distance at that speed, at least the minimum speed)."""
-        spawn, mpp, g = self.config.spawn, self.metres_per_pixel, self.generator
+        spawn, mpp = self.config.spawn, self.metres_per_pixel
+        g = self.generator if generator is None else generator
         shape = position.shape[:-1]
         to_goal = goal - position
         distance = torch.linalg.vector_norm(to_goal, dim=-1)
@@ -471,15 +545,12 @@ class CrowdSimulator:
 
         dist_before = torch.linalg.vector_norm(before.goal - before.position, dim=-1)
         dist_after = torch.linalg.vector_norm(new.goal - new.position, dim=-1)
-        arrived = before.alive & (dist_after <= self.goal_radius_px)
-        rw = cfg.reward
-        reward = (
-            rw.progress_per_m * (dist_before - dist_after) * mpp
-            + rw.collision * colliding.to(dist_after.dtype)
-            + rw.goal * arrived.to(dist_after.dtype)
-            + rw.time_per_step
+        arrived = before.alive & reached_goal(
+            before.position, new.position, before.goal, self.goal_radius_px, cfg.arrival
         )
-        reward = torch.where(before.alive, reward, 0.0)
+        reward = navigation_reward(
+            (dist_before - dist_after) * mpp, colliding, arrived, before.alive, cfg.reward
+        )
 
         if cfg.on_goal == "leave":
             terminated = arrived
