@@ -5,11 +5,13 @@ from nsp_env.env.observation import observation_size
 from nsp_env.env.parallel_env import ActionError, CrowdEnv
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome
 from nsp_env.env.spawning import SpawnError, SpawnSampler
+from nsp_env.env.vector_env import CrowdNavVectorEnv
 
 __all__ = [
     "ActionError",
     "CrowdConfig",
     "CrowdEnv",
+    "CrowdNavVectorEnv",
     "CrowdSimulator",
     "ObservationConfig",
     "RewardConfig",

@@ -114,6 +114,89 @@ def _crowd_arguments(background_policy: Any, scene: Scene, config: CrowdConfig) 
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class CrowdNavSetup:
+    """The resolved arguments of a CrowdNav env (single or vector): scene, configuration,
+    radii, limits and the background crowd, shared by `CrowdNavEnv` and `CrowdNavVectorEnv`.
+
+    Attributes:
+        scene: the loaded scene.
+        config: the episode configuration, with ``n_agents = n_background + 1``.
+        radius_m: the controlled agent's disc radius, m.
+        crowd_radius_m: the background's disc radius, m.
+        max_speed_mps: the controlled agent's speed limit, m/s; None for none.
+        background_policy: what drives the background (a name, source or policy).
+        simulator_arguments: keyword arguments of `CrowdSimulator` (crowd model, force
+            configuration or background policy; per-slot radii when the robot's differs).
+    """
+
+    scene: Scene
+    config: CrowdConfig
+    radius_m: float
+    crowd_radius_m: float
+    max_speed_mps: float | None
+    background_policy: Any
+    simulator_arguments: dict
+
+
+def crowdnav_setup(
+    scene: str | Scene = "plaza",
+    n_background: int | None = 24,
+    background_policy: Any = None,
+    config: CrowdConfig | None = None,
+    max_steps: int | None = None,
+    radius_m: float | None = None,
+    max_speed_mps: float | None = None,
+    max_acceleration_mps2: float | None = None,
+    data_root: str | None = None,
+) -> CrowdNavSetup:
+    """Check and resolve CrowdNav's arguments (`CrowdNavEnv` documents them)."""
+    config = config or CrowdConfig(on_goal="respawn")
+    changes: dict[str, Any] = {}
+    if n_background is not None:
+        if int(n_background) < 0:
+            raise ValueError(f"n_background must be >= 0, got {n_background}")
+        changes["n_agents"] = int(n_background) + 1
+    if max_steps is not None:
+        changes["max_steps"] = int(max_steps)
+    if max_acceleration_mps2 is not None:
+        changes["max_acceleration_mps2"] = float(max_acceleration_mps2)
+    config = dataclasses.replace(config, **changes)
+    scene = load_scene(scene, root=data_root)
+    mpp = scene.metres_per_pixel
+    crowd_radius_m = (
+        scene.agent_radius_px * mpp if config.agent_radius_m is None else config.agent_radius_m
+    )
+    radii_px = None  # everyone has the crowd's radius
+    if radius_m is not None:
+        radius_m = float(radius_m)
+        if not (math.isfinite(radius_m) and radius_m > 0):
+            raise ValueError(f"radius_m must be a positive number, got {radius_m}")
+        if not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
+            radii_px = torch.full((config.n_agents,), crowd_radius_m / mpp, dtype=torch.float64)
+            radii_px[CONTROLLED] = radius_m / mpp
+    if max_speed_mps is None:
+        max_speed_mps = config.max_desired_speed_mps
+    if max_speed_mps is not None and not max_speed_mps > 0:
+        raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
+    if background_policy is None:
+        background_policy = default_background_policy()
+    arguments = _crowd_arguments(background_policy, scene, config)
+    if radii_px is not None:
+        arguments["agent_radius_px"] = radii_px
+    return CrowdNavSetup(
+        scene=scene,
+        config=config,
+        radius_m=crowd_radius_m if radii_px is None else radius_m,
+        crowd_radius_m=crowd_radius_m,
+        max_speed_mps=(
+            None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
+        ),
+        background_policy=background_policy,
+        simulator_arguments=arguments,
+    )
+
+
 class CrowdNavEnv(gymnasium.Env):
     """One controlled pedestrian or robot crossing a crowd (module docstring: the semantics).
 
@@ -168,55 +251,31 @@ class CrowdNavEnv(gymnasium.Env):
             # crowd's tensors are small, and torch's OpenMP pool is not fork-safe: a forked
             # worker whose parent ran multi-threaded torch ops would hang on its first one.
             torch.set_num_threads(1)
-        config = config or CrowdConfig(on_goal="respawn")
-        changes: dict[str, Any] = {}
-        if n_background is not None:
-            if int(n_background) < 0:
-                raise ValueError(f"n_background must be >= 0, got {n_background}")
-            changes["n_agents"] = int(n_background) + 1
-        if max_steps is not None:
-            changes["max_steps"] = int(max_steps)
-        if max_acceleration_mps2 is not None:
-            changes["max_acceleration_mps2"] = float(max_acceleration_mps2)
-        config = dataclasses.replace(config, **changes)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        self.scene = load_scene(scene, root=data_root)
-        mpp = self.scene.metres_per_pixel
-        crowd_radius_m = (
-            self.scene.agent_radius_px * mpp
-            if config.agent_radius_m is None
-            else config.agent_radius_m
+        setup = crowdnav_setup(
+            scene,
+            n_background=n_background,
+            background_policy=background_policy,
+            config=config,
+            max_steps=max_steps,
+            radius_m=radius_m,
+            max_speed_mps=max_speed_mps,
+            max_acceleration_mps2=max_acceleration_mps2,
+            data_root=data_root,
         )
-        radii_px = None  # everyone has the crowd's radius
-        if radius_m is not None:
-            radius_m = float(radius_m)
-            if not (math.isfinite(radius_m) and radius_m > 0):
-                raise ValueError(f"radius_m must be a positive number, got {radius_m}")
-            if not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
-                radii_px = torch.full((config.n_agents,), crowd_radius_m / mpp, dtype=torch.float64)
-                radii_px[CONTROLLED] = radius_m / mpp
-        if max_speed_mps is None:
-            max_speed_mps = config.max_desired_speed_mps
-        if max_speed_mps is not None and not max_speed_mps > 0:
-            raise ValueError(f"max_speed_mps must be positive, got {max_speed_mps}")
+        self.scene, config = setup.scene, setup.config
+        mpp = self.scene.metres_per_pixel
         self.config = config
         self.terminate_on_collision = bool(terminate_on_collision)
-        self.radius_m = crowd_radius_m if radii_px is None else radius_m
-        self.crowd_radius_m = crowd_radius_m
-        self.max_speed_mps = (
-            None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
-        )
-        if background_policy is None:
-            background_policy = default_background_policy()
-        self.background_policy = background_policy
-        crowd_arguments = _crowd_arguments(background_policy, self.scene, config)
-        if radii_px is not None:
-            crowd_arguments["agent_radius_px"] = radii_px
-        self.sim = CrowdSimulator(self.scene, config, n_envs=1, **crowd_arguments)
+        self.radius_m = setup.radius_m
+        self.crowd_radius_m = setup.crowd_radius_m
+        self.max_speed_mps = setup.max_speed_mps
+        self.background_policy = setup.background_policy
+        self.sim = CrowdSimulator(self.scene, config, n_envs=1, **setup.simulator_arguments)
         self.render_mode = render_mode
         n = config.n_agents
         self._controlled = torch.zeros(1, n, dtype=torch.bool)

@@ -118,3 +118,56 @@ def build_observations(
     ray_m = rays.cast(state.position) * mpp if config.n_rays else own.new_zeros(b, n, 0)
     obs = torch.cat([own, neighbours, ray_m], -1)
     return torch.where(state.alive.unsqueeze(-1), obs, 0.0).to(torch.float32)
+
+
+def distances_from(state: CrowdState, agent: int) -> Tensor:
+    """``[B, N]`` centre distance from slot ``agent`` to every slot, px; inf for itself and
+    for slots that are not alive."""
+    d = torch.linalg.vector_norm(state.position - state.position[:, agent : agent + 1], dim=-1)
+    others = state.alive.clone()
+    others[:, agent] = False
+    return torch.where(others, d, torch.full_like(d, math.inf))
+
+
+def agent_observations(
+    state: CrowdState,
+    agent: int,
+    rays: RayCaster,
+    metres_per_pixel: float,
+    config: ObservationConfig,
+    distance_px: Tensor | None = None,
+) -> Tensor:
+    """``[B, D]`` float32: `build_observations`' vector for the one slot ``agent`` of every
+    environment (same layout and values), without building the other agents' observations.
+
+    ``distance_px`` may pass `distances_from` when the caller has it already.
+    """
+    b, n = state.n_envs, state.n_agents
+    k, mpp = config.n_neighbours, metres_per_pixel
+    own = torch.cat(
+        [
+            state.velocity[:, agent] * mpp,
+            (state.goal[:, agent] - state.position[:, agent]) * mpp,
+            state.time_left[:, agent, None],
+        ],
+        -1,
+    )
+    parts = [own]
+    if k > 0:
+        d = distances_from(state, agent) if distance_px is None else distance_px
+        # Nearest first; ties in index order, as `rank_within_agent`'s stable sorts.
+        order = torch.sort(d, dim=-1, stable=True).indices[:, : min(k, n)]
+        nearest = torch.gather(d, 1, order)
+        present = nearest < config.neighbour_radius_m / mpp
+        rows = torch.arange(b, device=d.device)[:, None]
+        offset = (state.position[rows, order] - state.position[:, agent, None]) * mpp
+        relative_v = (state.velocity[rows, order] - state.velocity[:, agent, None]) * mpp
+        features = torch.cat([offset, relative_v, torch.ones_like(nearest)[..., None]], -1)
+        features = torch.where(present[..., None], features, 0.0)
+        if features.shape[1] < k:  # fewer other slots than K: empty slots stay zero
+            features = torch.cat([features, features.new_zeros(b, k - features.shape[1], 5)], 1)
+        parts.append(features.reshape(b, NEIGHBOUR_FEATURES * k))
+    if config.n_rays:
+        parts.append(rays.cast(state.position[:, agent : agent + 1])[:, 0] * mpp)
+    obs = torch.cat(parts, -1)
+    return torch.where(state.alive[:, agent, None], obs, 0.0).to(torch.float32)

@@ -1,0 +1,162 @@
+"""CrowdNavVectorEnv: B CrowdNav environments in one batched simulator step."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.vector import AutoresetMode
+
+import nsp_env  # noqa: F401  (registers nsp_env/CrowdNav-v0)
+from nsp_env import CrowdNavEnv
+from nsp_env.env import ActionError, CrowdConfig, CrowdNavVectorEnv, CrowdSimulator
+from nsp_env.env.observation import agent_observations, build_observations
+from nsp_env.env.registration import CROWDNAV_ID
+from nsp_env.scenes import load_scene
+
+SMALL = {"scene": "corridor", "n_background": 8, "background_policy": "sf25"}
+
+
+def make_vec(num_envs: int, **kwargs) -> CrowdNavVectorEnv:
+    return gymnasium.make_vec(
+        CROWDNAV_ID,
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        **{**SMALL, **kwargs},
+    )
+
+
+def test_make_vec_returns_the_batched_vector_env():
+    envs = make_vec(3, max_steps=20)
+    assert isinstance(envs, CrowdNavVectorEnv)
+    assert isinstance(envs, gymnasium.vector.VectorEnv)
+    assert envs.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    assert envs.sim.n_envs == 3 and envs.num_envs == 3
+    assert envs.observation_space.shape == (3, envs.sim.observation_size)
+    assert envs.action_space.shape == (3, 2)
+
+
+def test_agent_observations_match_the_all_agent_builder():
+    scene = load_scene("plaza")
+    cfg = CrowdConfig(n_agents=12)
+    sim = CrowdSimulator(scene, cfg, n_envs=5)
+    sim.reset(seed=3)
+    for _ in range(4):
+        sim.step()
+    alive = sim.state.alive.clone()
+    alive[1, 4] = False  # a slot that left
+    alive[2, 0] = False  # the observed slot itself left: zeros
+    state = sim.state.replace(alive=alive)
+    reference = build_observations(state, sim.rays, scene.metres_per_pixel, cfg.observation)
+    for agent in (0, 7):
+        got = agent_observations(state, agent, sim.rays, scene.metres_per_pixel, cfg.observation)
+        torch.testing.assert_close(got, reference[:, agent])
+    # More neighbour slots than other agents: the empty slots are zero in both builders.
+    few = CrowdConfig(n_agents=3)
+    sim3 = CrowdSimulator(scene, few, n_envs=2)
+    sim3.reset(seed=0)
+    reference = build_observations(sim3.state, sim3.rays, scene.metres_per_pixel, few.observation)
+    got = agent_observations(sim3.state, 0, sim3.rays, scene.metres_per_pixel, few.observation)
+    torch.testing.assert_close(got, reference[:, 0])
+
+
+def test_one_environment_is_crowdnav_step_for_step():
+    """B = 1 with seed s reproduces CrowdNavEnv.reset(seed=s) and its steps until the end
+    (to float32 rounding: the speed clip divides in float32 here, in float64 there)."""
+    single = CrowdNavEnv(**SMALL, max_steps=40)
+    vector = CrowdNavVectorEnv(1, **SMALL, max_steps=40)
+    obs_s, _ = single.reset(seed=7)
+    obs_v, _ = vector.reset(seed=7)
+    np.testing.assert_array_equal(obs_v[0], obs_s)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        action = rng.uniform(-5, 5, 2).astype(np.float32)
+        obs_s, r_s, te_s, tr_s, info_s = single.step(action)
+        obs_v, r_v, te_v, tr_v, info_v = vector.step(action[None])
+        assert (te_v[0], tr_v[0]) == (te_s, tr_s)
+        assert r_v[0] == pytest.approx(r_s, rel=1e-4, abs=1e-4)
+        assert bool(info_v["collision"][0]) == info_s["collision"]
+        if te_s or tr_s:
+            np.testing.assert_allclose(info_v["final_obs"][0], obs_s, rtol=0, atol=1e-4)
+            break
+        np.testing.assert_allclose(obs_v[0], obs_s, rtol=0, atol=1e-4)
+    else:
+        pytest.fail("the episode did not end within max_steps")
+
+
+def test_autoreset_same_step_and_spaces_respected():
+    envs = make_vec(4, max_steps=12)
+    obs, info = envs.reset(seed=0)
+    assert envs.observation_space.contains(obs)
+    rng = np.random.default_rng(1)
+    finished = 0
+    for t in range(30):
+        obs, reward, terminated, truncated, info = envs.step(rng.uniform(-5, 5, (4, 2)))
+        assert envs.observation_space.contains(obs), t
+        assert reward.shape == (4,) and reward.dtype == np.float32
+        done = terminated | truncated
+        assert not (terminated & truncated).any()
+        if done.any():
+            finished += int(done.sum())
+            np.testing.assert_array_equal(info["_final_obs"], done)
+            for i in np.flatnonzero(done):
+                final = info["final_obs"][i]
+                assert envs.single_observation_space.contains(final)
+                assert not np.array_equal(final, obs[i])  # obs is the next episode's first
+                assert info["final_info"]["elapsed"][i] > 0
+            assert all(info["final_obs"][i] is None for i in np.flatnonzero(~done))
+            # The restarted environments count their steps from zero again.
+            assert (envs._steps.numpy()[done] == 0).all()
+    assert finished >= 8  # truncation every 12 steps
+
+
+def test_bounds_are_finite_where_the_physics_bounds_the_value():
+    envs = make_vec(2, max_steps=12)
+    low, high = envs.single_observation_space.low, envs.single_observation_space.high
+    k = envs.config.observation.n_neighbours
+    finite = np.isfinite(low) & np.isfinite(high)
+    assert not finite[:2].any()  # own velocity: no physical bound
+    assert finite[2:5].all()  # goal vector and time to deadline
+    assert finite[5 + 5 * k :].all()  # rays
+    assert (high[5 + 5 * k :] == envs.config.observation.ray_range_m).all()
+
+
+def test_seeding_is_per_environment_and_reproducible():
+    a, b = make_vec(3, max_steps=20), make_vec(3, max_steps=20)
+    actions = np.random.default_rng(2).uniform(-5, 5, (25, 3, 2))
+    obs_a, _ = a.reset(seed=11)
+    obs_b, _ = b.reset(seed=11)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    for act in actions:
+        step_a, step_b = a.step(act), b.step(act)
+        for x, y in zip(step_a[:4], step_b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+    # Environment b's start depends only on its own seed (s + b, or the list's entry).
+    obs_list, _ = a.reset(seed=[11, 40, 41])
+    obs_int, _ = b.reset(seed=11)
+    np.testing.assert_array_equal(obs_list[0], obs_int[0])
+    assert not np.array_equal(obs_list[1], obs_int[1])
+    with pytest.raises(ValueError, match="one seed per environment"):
+        a.reset(seed=[1, 2])
+    with pytest.raises(ValueError, match="unknown reset options"):
+        a.reset(options={"goals_px": None})
+
+
+def test_action_validation():
+    envs = make_vec(2, max_steps=10)
+    with pytest.raises(RuntimeError, match="reset"):
+        envs.step(np.zeros((2, 2)))
+    envs.reset(seed=0)
+    with pytest.raises(ActionError, match=r"expected \[B, 2\]"):
+        envs.step(np.zeros(2))
+    with pytest.raises(ActionError, match=r"environments \[1\]"):
+        envs.step(np.array([[0.0, 0.0], [np.nan, 0.0]]))
+    with pytest.raises(ActionError, match="not numeric"):
+        envs.step([["a", "b"], ["c", "d"]])
+    *_, info = envs.step(np.array([[9.0, 0.0], [0.0, 0.0]]))
+    assert info["action_clipped"].tolist() == [True, False]
+    strict = make_vec(2, max_steps=10, config=CrowdConfig(action_out_of_bounds="error"))
+    strict.reset(seed=0)
+    with pytest.raises(ActionError, match="outside"):
+        strict.step(np.array([[9.0, 0.0], [0.0, 0.0]]))
