@@ -13,6 +13,9 @@ Sections
               hall of `benchmarks.scenario`), when installed, as ratios to our
               fixed-parameter physics step.
     training  seconds per epoch of training stages 1 and 2 on SDD (needs the data).
+    envs      env-steps/s of the RL edges (CrowdNav: single env, vector env at B = 8, 32,
+              64, 128, the SB3 VecEnv adapter at B = 64), sf25 and NSP backgrounds, corridor
+              with 20 background pedestrians (`benchmarks.env_steps`).
 
 All times are float32 on CPU with ``--threads`` torch threads (2 by default, the machine's
 cores); medians over at least 10 calls and 1 s.
@@ -28,11 +31,43 @@ from pathlib import Path
 
 import torch
 
-from benchmarks import crowd_step, peers, training
+from benchmarks import crowd_step, env_steps, peers, training
 from benchmarks.timing import run_isolated
 
 FULL_AGENTS = (50, 100, 200, 500, 1000, 5000)
 FULL_ENVS = (8, 32, 64)
+VECTOR_ENVS = (8, 32, 64, 128)
+
+
+def env_rows(envs, models, threads: int) -> list[dict]:
+    """One row per (API, background model, B), each in a fresh process."""
+    configs = [("single", m, 1) for m in models]
+    configs += [("vector", m, b) for m in models for b in envs]
+    configs += [("sb3", m, 64 if 64 in envs else max(envs)) for m in models]
+    rows = []
+    for api, model, b in configs:
+        row = run_isolated(env_steps.measure_env_steps, threads, api=api, model=model, n_envs=b)
+        row.setdefault("api", api)
+        row.setdefault("model", model)
+        row.setdefault("B", b)
+        print(_env_line(row), flush=True)
+        rows.append(row)
+    return rows
+
+
+def _env_line(row: dict) -> str:
+    if "error" in row:
+        return f"| {row['api']:<6} | {row['model']:>5} | {row['B']:>3} | {row['error']}"
+    return (
+        f"| {row['api']:<6} | {row['model']:>5} | {row['B']:>3} |"
+        f" {row['env_steps_per_s']:>11.1f} | {row['ms_per_step']:>9.2f} |"
+    )
+
+
+ENV_HEADER = (
+    "| API    | model |   B | env-steps/s |  ms/step |\n"
+    "|--------|-------|-----|-------------|----------|"
+)
 
 
 def step_rows(agents, envs, models, threads: int) -> list[dict]:
@@ -117,8 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--sections",
         nargs="+",
-        choices=("step", "peers", "training"),
-        default=["step", "peers", "training"],
+        choices=("step", "peers", "training", "envs"),
+        default=["step", "peers", "training", "envs"],
     )
     parser.add_argument("--agents", type=int, nargs="+", default=None, help="N values (B = 1)")
     parser.add_argument("--envs", type=int, nargs="+", default=None, help="B values (N = 200)")
@@ -183,6 +218,18 @@ def main(argv: list[str] | None = None) -> int:
                 f" {row['agents_per_second']:>8.1f} agents/s |"
             )
         report["training"] = rows
+    if "envs" in sections:
+        print(
+            "\nRL edges, CrowdNav on corridor with 20 background pedestrians, random actions, "
+            "autoreset inside the timed loop\n"
+        )
+        print(ENV_HEADER)
+        env_models = [m for m in args.models if m in ("sf25", "nsp")] or ["sf25"]
+        report["envs"] = env_rows(
+            [8] if args.quick else list(VECTOR_ENVS),
+            ["sf25"] if args.quick else env_models,
+            args.threads,
+        )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2))

@@ -10,6 +10,7 @@ import torch
 from nsp_env.env import CrowdConfig, CrowdSimulator, RewardConfig
 from nsp_env.scenes import load_scene
 from nsp_env.task import (
+    discomfort_penalty,
     endpoint_arrival,
     episode_end,
     navigation_reward,
@@ -123,3 +124,14 @@ def test_reset_envs_restarts_only_the_masked_environments():
         sim.reset_envs(torch.tensor([True, False]))
     sim.step()  # the simulator steps on after a partial reset
     assert dataclasses.is_dataclass(sim.state)
+
+
+def test_discomfort_penalty_crowdnav_values():
+    cfg = RewardConfig.crowdnav()
+    gap = torch.tensor([0.1, 0.25, 0.0, -0.05])
+    colliding = torch.tensor([False, False, False, True])
+    got = discomfort_penalty(gap, colliding, cfg, dt=0.4)
+    # 0.5 (d - 0.2) per second, x 0.4 s; nothing beyond 0.2 m; a contact pays the collision
+    # penalty instead.
+    torch.testing.assert_close(got, torch.tensor([-0.02, 0.0, -0.04, 0.0]))
+    assert discomfort_penalty(gap, colliding, RewardConfig(), 0.4).abs().sum() == 0

@@ -10,8 +10,19 @@ from gymnasium.vector import AutoresetMode
 
 import nsp_env  # noqa: F401  (registers nsp_env/CrowdNav-v0)
 from nsp_env import CrowdNavEnv
-from nsp_env.env import ActionError, CrowdConfig, CrowdNavVectorEnv, CrowdSimulator
-from nsp_env.env.observation import agent_observations, build_observations
+from nsp_env.env import (
+    ActionError,
+    CrowdConfig,
+    CrowdNavVectorEnv,
+    CrowdSimulator,
+    ObservationConfig,
+    RewardConfig,
+)
+from nsp_env.env.observation import (
+    agent_observations,
+    build_observations,
+    egocentric_observations,
+)
 from nsp_env.env.registration import CROWDNAV_ID
 from nsp_env.scenes import load_scene
 
@@ -64,8 +75,9 @@ def test_agent_observations_match_the_all_agent_builder():
 def test_one_environment_is_crowdnav_step_for_step():
     """B = 1 with seed s reproduces CrowdNavEnv.reset(seed=s) and its steps until the end
     (to float32 rounding: the speed clip divides in float32 here, in float64 there)."""
-    single = CrowdNavEnv(**SMALL, max_steps=40)
-    vector = CrowdNavVectorEnv(1, **SMALL, max_steps=40)
+    world = CrowdConfig(on_goal="respawn")  # CrowdNavEnv's default task
+    single = CrowdNavEnv(**SMALL, max_steps=40, config=world)
+    vector = CrowdNavVectorEnv(1, **SMALL, max_steps=40, config=world)
     obs_s, _ = single.reset(seed=7)
     obs_v, _ = vector.reset(seed=7)
     np.testing.assert_array_equal(obs_v[0], obs_s)
@@ -111,8 +123,8 @@ def test_autoreset_same_step_and_spaces_respected():
     assert finished >= 8  # truncation every 12 steps
 
 
-def test_bounds_are_finite_where_the_physics_bounds_the_value():
-    envs = make_vec(2, max_steps=12)
+def test_world_bounds_are_finite_where_the_physics_bounds_the_value():
+    envs = make_vec(2, max_steps=12, config=CrowdConfig(on_goal="respawn"))
     low, high = envs.single_observation_space.low, envs.single_observation_space.high
     k = envs.config.observation.n_neighbours
     finite = np.isfinite(low) & np.isfinite(high)
@@ -160,3 +172,74 @@ def test_action_validation():
     strict.reset(seed=0)
     with pytest.raises(ActionError, match="outside"):
         strict.step(np.array([[9.0, 0.0], [0.0, 0.0]]))
+
+
+def test_world_rollout_respects_its_bounds():
+    envs = make_vec(3, max_steps=15, config=CrowdConfig(on_goal="respawn"))
+    obs, _ = envs.reset(seed=4)
+    rng = np.random.default_rng(3)
+    for t in range(20):
+        assert envs.observation_space.contains(obs), t
+        obs, *_ = envs.step(rng.uniform(-5, 5, (3, 2)))
+
+
+def test_default_task_is_egocentric_with_the_crowdnav_reward():
+    envs = make_vec(2, max_steps=12)
+    assert envs.config.observation.frame == "egocentric"
+    assert envs.config.reward == RewardConfig.crowdnav()
+    assert envs.config.on_goal == "respawn"
+    space = envs.single_observation_space
+    assert np.isfinite(space.low).all() and np.isfinite(space.high).all()
+    assert space.low.min() >= -1 and space.high.max() <= 1
+
+
+def _one_agent_and_a_neighbour():
+    """Agent at p heading down the map (+y) at 1 m/s to a goal 5 m away; a neighbour 1 m
+    ahead, standing."""
+    scene = load_scene("plaza")
+    mpp = scene.metres_per_pixel
+    cfg = CrowdConfig(n_agents=2, observation=ObservationConfig(frame="egocentric", n_rays=4))
+    sim = CrowdSimulator(scene, cfg)
+    p = torch.tensor([530.0, 300.0])
+    positions = torch.stack([p, p + torch.tensor([0.0, 1.0]) / mpp])
+    goals = torch.stack([p + torch.tensor([0.0, 5.0]) / mpp, p])
+    velocities = torch.tensor([[0.0, 1.0], [0.0, 0.0]]) / mpp
+    sim.reset(seed=0, positions_px=positions, goals_px=goals, velocities_px=velocities)
+    return sim, cfg, mpp
+
+
+def test_egocentric_layout_analytic():
+    sim, cfg, mpp = _one_agent_and_a_neighbour()
+    obs = egocentric_observations(
+        sim.state, 0, sim.rays, mpp, cfg.observation, torch.tensor([0.75])
+    )[0]
+    k = cfg.observation.n_neighbours
+    assert obs.shape == (4 + 5 * k + 4,)
+    expected_own = torch.tensor([5.0 / 10.0, 1.0 / 2.5, 0.0, 0.75])
+    torch.testing.assert_close(obs[:4], expected_own)
+    # The neighbour is 1 m straight ahead (along the goal direction), standing: relative
+    # velocity -1 m/s along x.
+    expected_neighbour = torch.tensor([1.0 / 6.0, 0.0, -1.0 / 5.0, 0.0, 1.0])
+    torch.testing.assert_close(obs[4:9], expected_neighbour)
+    assert (obs[9 : 4 + 5 * k] == 0).all()
+    rays = obs[4 + 5 * k :]
+    assert ((rays >= 0) & (rays <= 1)).all()
+
+
+def test_egocentric_actions_are_in_the_goal_frame_and_discomfort_is_paid():
+    cfg = CrowdConfig(
+        on_goal="respawn",
+        max_desired_speed_mps=None,
+        observation=ObservationConfig(frame="egocentric"),
+        reward=RewardConfig.crowdnav(),
+    )
+    envs = CrowdNavVectorEnv(1, scene="plaza", n_background=0, config=cfg, max_steps=50)
+    envs.reset(seed=0)
+    state = envs.sim.state
+    to_goal = (state.goal - state.position)[0, 0]
+    envs.sim.state = state.replace(velocity=torch.zeros_like(state.velocity))
+    envs.step(np.array([[2.0, 0.0]]))  # +x of the goal frame: straight at the goal
+    v = envs.sim.state.velocity[0, 0]
+    cos = float(torch.dot(v, to_goal) / (v.norm() * to_goal.norm()))
+    assert cos == pytest.approx(1.0, abs=1e-4)
+    assert float(v.norm()) * envs.scene.metres_per_pixel == pytest.approx(0.8, rel=1e-4)

@@ -16,12 +16,38 @@ class RewardConfig:
         collision: reward (a penalty, so negative) for each step an agent's disc touches another.
         goal: bonus on reaching the goal.
         time_per_step: reward every step (negative: urgency).
+        discomfort_distance_m: personal-space distance: a gap (centre distance minus both
+            radii) to the nearest other agent below it is penalised, m.
+        discomfort_per_m_s: discomfort weight: reward discomfort_per_m_s * (gap -
+            discomfort_distance_m) * dt per step inside that distance and not in contact
+            (0 = off, the default; the CrowdNav envs apply it to the controlled agent).
+
+    The defaults are the environment's original reward; `RewardConfig.crowdnav` gives the
+    social-navigation literature's.
     """
 
     progress_per_m: float = 1.0
     collision: float = -1.0
     goal: float = 10.0
     time_per_step: float = 0.0
+    discomfort_distance_m: float = 0.2
+    discomfort_per_m_s: float = 0.0
+
+    @classmethod
+    def crowdnav(cls) -> RewardConfig:
+        """The social-navigation reward (docs/crowdnav.md cites each value): success +1 and
+        collision -0.25 per step in contact (Chen et al. 2019, CrowdNav), discomfort
+        0.5 (d - 0.2 m) per second while the gap d to the nearest person is under 0.2 m
+        (CrowdNav's ``discomfort_penalty_factor * time_step``), a time cost of -0.01 per
+        step and 0.1 per metre of progress (potential-based shaping, Ng et al. 1999)."""
+        return cls(
+            progress_per_m=0.1,
+            collision=-0.25,
+            goal=1.0,
+            time_per_step=-0.01,
+            discomfort_distance_m=0.2,
+            discomfort_per_m_s=0.5,
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,19 +77,38 @@ class SpawnConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ObservationConfig:
-    """What each agent observes (all in metres and seconds, world-fixed axes).
+    """What each agent observes.
+
+    ``frame="world"``: metres and seconds in world-fixed axes (`nsp_env.env.observation`).
+    ``frame="egocentric"`` (the CrowdNav envs only): the goal frame, every entry scaled into
+    [-1, 1] (`nsp_env.env.observation.egocentric_observations`).
 
     Attributes:
         n_neighbours: K nearest neighbours observed.
         neighbour_radius_m: neighbours beyond this are not observed, m.
         n_rays: map rays, evenly spread over 360 degrees starting along +x.
         ray_range_m: rays report at most this distance to an obstacle, m.
+        frame: "world" or "egocentric".
+        goal_distance_clip_m: egocentric: the goal distance is clipped here and divided by it.
+        velocity_scale_mps: egocentric: own velocity is divided by this (and relative
+            velocities by twice this), then clipped to [-1, 1].
     """
 
     n_neighbours: int = 8
     neighbour_radius_m: float = 6.0
     n_rays: int = 16
     ray_range_m: float = 4.0
+    frame: Literal["world", "egocentric"] = "world"
+    goal_distance_clip_m: float = 10.0
+    velocity_scale_mps: float = 2.5
+
+    def __post_init__(self) -> None:
+        if self.frame not in ("world", "egocentric"):
+            raise ValueError(f"frame must be 'world' or 'egocentric', got {self.frame!r}")
+        for name in ("goal_distance_clip_m", "velocity_scale_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ObservationConfig.{name} must be a positive number, got {value}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,12 +24,14 @@ from nsp_env.physics.neighbours import NeighbourPairs, find_neighbours
 from nsp_env.physics.state import CrowdState
 
 SELF_SIZE = 5
+EGO_SELF_SIZE = 4
 NEIGHBOUR_FEATURES = 5
 
 
 def observation_size(config: ObservationConfig) -> int:
-    """Length of one agent's observation vector."""
-    return SELF_SIZE + NEIGHBOUR_FEATURES * config.n_neighbours + config.n_rays
+    """Length of one agent's observation vector (``config.frame``'s layout)."""
+    own = EGO_SELF_SIZE if config.frame == "egocentric" else SELF_SIZE
+    return own + NEIGHBOUR_FEATURES * config.n_neighbours + config.n_rays
 
 
 def rank_within_agent(pairs: NeighbourPairs, n_slots: int) -> tuple[Tensor, Tensor]:
@@ -57,11 +59,20 @@ class RayCaster:
             self.range_px / n_samples, self.range_px, n_samples, device=obstacle.device
         )
 
-    def cast(self, position: Tensor) -> Tensor:
-        """``[B, N, R]`` distance to the first blocked sample along each ray, px."""
+    def cast(self, position: Tensor, heading: Tensor | None = None) -> Tensor:
+        """``[B, N, R]`` distance to the first blocked sample along each ray, px.
+
+        ``heading``: optional ``[B, N, 2]`` unit vectors (cos, sin); ray r then points at
+        2 pi r / R from the heading instead of from +x (egocentric rays).
+        """
+        directions = self.directions[None, None]  # [1, 1, R, 2]
+        if heading is not None:
+            c, s = heading[..., None, 0], heading[..., None, 1]
+            dx, dy = directions[..., 0], directions[..., 1]
+            directions = torch.stack([c * dx - s * dy, s * dx + c * dy], -1)  # [B, N, R, 2]
         # Sample points [B, N, R, S, 2] along each ray.
         points = position[:, :, None, None, :] + (
-            self.directions[None, None, :, None, :] * self.steps[None, None, None, :, None]
+            directions[:, :, :, None, :] * self.steps[None, None, None, :, None]
         )
         col = torch.floor(points[..., 0]).to(torch.int64)
         row = torch.floor(points[..., 1]).to(torch.int64)
@@ -80,6 +91,11 @@ def build_observations(
     config: ObservationConfig,
 ) -> Tensor:
     """``[B, N, D]`` float32 observations (module docstring gives the layout); zeros for dead."""
+    if config.frame != "world":
+        raise ValueError(
+            f"build_observations builds world-frame observations; frame={config.frame!r} is "
+            "built for the CrowdNav envs' controlled agent (egocentric_observations)"
+        )
     b, n = state.n_envs, state.n_agents
     k = config.n_neighbours
     mpp = metres_per_pixel
@@ -169,5 +185,91 @@ def agent_observations(
         parts.append(features.reshape(b, NEIGHBOUR_FEATURES * k))
     if config.n_rays:
         parts.append(rays.cast(state.position[:, agent : agent + 1])[:, 0] * mpp)
+    obs = torch.cat(parts, -1)
+    return torch.where(state.alive[:, agent, None], obs, 0.0).to(torch.float32)
+
+
+def goal_frame(state: CrowdState, agent: int) -> Tensor:
+    """``[B, 2]`` unit vector from slot ``agent`` to its goal: the egocentric frame's x axis
+    (+x of the map when the agent stands on its goal)."""
+    to_goal = state.goal[:, agent] - state.position[:, agent]
+    length = torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
+    x_axis = torch.zeros_like(to_goal)
+    x_axis[:, 0] = 1.0
+    return torch.where(length > 0, to_goal / length.clamp_min(1e-12), x_axis)
+
+
+def to_frame(vectors: Tensor, axis: Tensor) -> Tensor:
+    """World vectors ``[B, ..., 2]`` in the frame whose x axis is ``axis`` ``[B, 2]``: (u . x,
+    u . y) with y = x turned by +90 degrees in map axes."""
+    c = axis[:, 0].reshape(-1, *([1] * (vectors.dim() - 2)))
+    s = axis[:, 1].reshape(-1, *([1] * (vectors.dim() - 2)))
+    x, y = vectors[..., 0], vectors[..., 1]
+    return torch.stack([c * x + s * y, -s * x + c * y], -1)
+
+
+def from_frame(vectors: Tensor, axis: Tensor) -> Tensor:
+    """The inverse of `to_frame`: frame vectors ``[B, 2]`` back in world axes."""
+    c, s = axis[:, 0], axis[:, 1]
+    x, y = vectors[..., 0], vectors[..., 1]
+    return torch.stack([c * x - s * y, s * x + c * y], -1)
+
+
+def egocentric_observations(
+    state: CrowdState,
+    agent: int,
+    rays: RayCaster,
+    metres_per_pixel: float,
+    config: ObservationConfig,
+    time_fraction_left: Tensor,
+    distance_px: Tensor | None = None,
+) -> Tensor:
+    """``[B, D]`` float32 goal-frame observations of slot ``agent``, every entry in [-1, 1].
+
+    Layout (x axis towards the goal, y = x turned +90 degrees in map axes):
+
+        [0]          goal distance, clipped at ``goal_distance_clip_m``, / that clip
+        [1:3]        own velocity / ``velocity_scale_mps``, clipped to [-1, 1]
+        [3]          time to truncation, (max_steps - steps) / max_steps (``time_fraction_left``)
+        [4 : 4+5K]   K nearest neighbours within ``neighbour_radius_m``, nearest first:
+                     (dx, dy) / radius, (dvx, dvy) / (2 velocity_scale_mps) clipped, present
+        [4+5K : ]    R rays at 2 pi r / R from the goal direction, distance / ray range
+    """
+    b, n = state.n_envs, state.n_agents
+    k, mpp = config.n_neighbours, metres_per_pixel
+    axis = goal_frame(state, agent)
+    goal_m = torch.linalg.vector_norm(state.goal[:, agent] - state.position[:, agent], dim=-1)
+    goal_m = goal_m * mpp
+    v_scale = config.velocity_scale_mps
+    own_v = to_frame(state.velocity[:, agent] * mpp, axis) / v_scale
+    parts = [
+        (goal_m.clamp(max=config.goal_distance_clip_m) / config.goal_distance_clip_m)[:, None],
+        own_v.clamp(-1.0, 1.0),
+        time_fraction_left.to(own_v.dtype).clamp(0.0, 1.0)[:, None],
+    ]
+    if k > 0:
+        d = distances_from(state, agent) if distance_px is None else distance_px
+        order = torch.sort(d, dim=-1, stable=True).indices[:, : min(k, n)]
+        nearest = torch.gather(d, 1, order)
+        radius_px = config.neighbour_radius_m / mpp
+        present = nearest < radius_px
+        rows = torch.arange(b, device=d.device)[:, None]
+        offset = to_frame(state.position[rows, order] - state.position[:, agent, None], axis)
+        relative_v = to_frame(state.velocity[rows, order] - state.velocity[:, agent, None], axis)
+        features = torch.cat(
+            [
+                (offset / radius_px).clamp(-1.0, 1.0),
+                (relative_v * mpp / (2 * v_scale)).clamp(-1.0, 1.0),
+                torch.ones_like(nearest)[..., None],
+            ],
+            -1,
+        )
+        features = torch.where(present[..., None], features, 0.0)
+        if features.shape[1] < k:
+            features = torch.cat([features, features.new_zeros(b, k - features.shape[1], 5)], 1)
+        parts.append(features.reshape(b, NEIGHBOUR_FEATURES * k))
+    if config.n_rays:
+        ray_px = rays.cast(state.position[:, agent : agent + 1], axis[:, None])[:, 0]
+        parts.append(ray_px / rays.range_px)
     obs = torch.cat(parts, -1)
     return torch.where(state.alive[:, agent, None], obs, 0.0).to(torch.float32)

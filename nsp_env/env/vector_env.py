@@ -38,19 +38,32 @@ import torch
 from gymnasium.vector import AutoresetMode
 from torch import Tensor
 
-from nsp_env.env.config import CrowdConfig
+from nsp_env.env.config import CrowdConfig, ObservationConfig, RewardConfig
 from nsp_env.env.crowdnav import CONTROLLED, crowdnav_setup
 from nsp_env.env.observation import (
     NEIGHBOUR_FEATURES,
-    SELF_SIZE,
     agent_observations,
     distances_from,
+    egocentric_observations,
+    from_frame,
+    goal_frame,
+    observation_size,
 )
 from nsp_env.env.parallel_env import ActionError
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
 from nsp_env.physics.state import CrowdState
 from nsp_env.scenes import Scene
-from nsp_env.task import episode_end
+from nsp_env.task import discomfort_penalty, episode_end
+
+
+def default_vector_config() -> CrowdConfig:
+    """The social-navigation task: egocentric observations, `RewardConfig.crowdnav`, and a
+    background that keeps its density (``on_goal="respawn"``)."""
+    return CrowdConfig(
+        on_goal="respawn",
+        observation=ObservationConfig(frame="egocentric"),
+        reward=RewardConfig.crowdnav(),
+    )
 
 
 def _seeds(seed: int | list[int] | None, n: int) -> list[int]:
@@ -99,6 +112,8 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if config is None:
+            config = default_vector_config()
         setup = crowdnav_setup(
             scene,
             n_background=n_background,
@@ -151,44 +166,57 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
 
     # -- spaces ----------------------------------------------------------------------------
     def _observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds that the world-axes observation provably respects.
+        """Bounds that the observation provably respects.
 
-        Goal vector: within the map's diagonal (walls keep centres on the map). Time to
-        deadline: an episode starts with at most slack * diagonal / minimum speed and loses
-        ``dt`` per step for at most ``max_steps``. Neighbour offsets: within the observation
-        radius; presence 0/1; rays in [0, range]. Velocities have no physical bound (the
-        forces are not capped), so those entries stay unbounded.
+        Egocentric: every entry is scaled and clipped into [-1, 1] (distances and presence
+        into [0, 1]). World axes: goal vector within the map's diagonal (walls keep centres on
+        the map); time to deadline: an episode starts with at most slack * diagonal / minimum
+        speed and loses ``dt`` per step for at most ``max_steps``; neighbour offsets within
+        the observation radius; presence 0/1; rays in [0, range]. World velocities have no
+        physical bound (the forces are not capped), so those entries stay unbounded.
         """
         cfg, obs_cfg, mpp = self.config, self.config.observation, self.scene.metres_per_pixel
-        height, width = self.scene.obstacle_mask.shape
-        diagonal_m = math.hypot(height, width) * mpp
-        t_max = max(cfg.dt, cfg.spawn.deadline_slack * diagonal_m / cfg.spawn.min_speed_mps)
-        t_min = min(0.0, cfg.dt - cfg.max_steps * cfg.dt) - cfg.dt
-        inf, r = np.inf, obs_cfg.neighbour_radius_m
-        low = [-inf, -inf, -diagonal_m, -diagonal_m, t_min]
-        high = [inf, inf, diagonal_m, diagonal_m, t_max]
-        low += [-r, -r, -inf, -inf, 0.0] * obs_cfg.n_neighbours
-        high += [r, r, inf, inf, 1.0] * obs_cfg.n_neighbours
-        low += [0.0] * obs_cfg.n_rays
-        high += [obs_cfg.ray_range_m] * obs_cfg.n_rays
-        assert len(low) == SELF_SIZE + NEIGHBOUR_FEATURES * obs_cfg.n_neighbours + obs_cfg.n_rays
+        k, n_rays = obs_cfg.n_neighbours, obs_cfg.n_rays
+        if obs_cfg.frame == "egocentric":
+            low = [0.0, -1.0, -1.0, 0.0] + [-1.0, -1.0, -1.0, -1.0, 0.0] * k + [0.0] * n_rays
+            high = [1.0] * len(low)
+        else:
+            height, width = self.scene.obstacle_mask.shape
+            diagonal_m = math.hypot(height, width) * mpp
+            t_max = max(cfg.dt, cfg.spawn.deadline_slack * diagonal_m / cfg.spawn.min_speed_mps)
+            t_min = min(0.0, cfg.dt - cfg.max_steps * cfg.dt) - cfg.dt
+            inf, r = np.inf, obs_cfg.neighbour_radius_m
+            low = [-inf, -inf, -diagonal_m, -diagonal_m, t_min]
+            high = [inf, inf, diagonal_m, diagonal_m, t_max]
+            low += [-r, -r, -inf, -inf, 0.0] * k + [0.0] * n_rays
+            high += [r, r, inf, inf, 1.0] * k + [obs_cfg.ray_range_m] * n_rays
+        assert len(low) == observation_size(obs_cfg) and NEIGHBOUR_FEATURES == 5
         return np.asarray(low, np.float32), np.asarray(high, np.float32)
 
     # -- helpers ---------------------------------------------------------------------------
-    def _observe(self, state: CrowdState | None = None) -> tuple[Tensor, Tensor]:
+    def _observe(
+        self, state: CrowdState | None = None, distance_px: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """``[B, D]`` observations of the controlled agents and ``[B]`` their distance to the
         nearest other agent, m (inf if none)."""
         state = self.sim.state if state is None else state
-        d = distances_from(state, CONTROLLED)
-        obs = agent_observations(
-            state,
-            CONTROLLED,
-            self.sim.rays,
-            self.scene.metres_per_pixel,
-            self.config.observation,
-            distance_px=d,
-        )
-        return obs, d.min(-1).values * self.scene.metres_per_pixel
+        d = distances_from(state, CONTROLLED) if distance_px is None else distance_px
+        mpp, obs_cfg = self.scene.metres_per_pixel, self.config.observation
+        if obs_cfg.frame == "egocentric":
+            left = 1.0 - self._steps.to(torch.float32) / self.config.max_steps
+            obs = egocentric_observations(
+                state, CONTROLLED, self.sim.rays, mpp, obs_cfg, left, distance_px=d
+            )
+        else:
+            obs = agent_observations(state, CONTROLLED, self.sim.rays, mpp, obs_cfg, distance_px=d)
+        return obs, d.min(-1).values * mpp
+
+    def _gap_m(self, distance_px: Tensor) -> Tensor:
+        """``[B]`` smallest gap (centre distance minus both radii) from the controlled agent
+        to another agent, m (inf if none)."""
+        radii = self.sim.radii_px
+        gap = distance_px - radii[:, CONTROLLED, None] - radii
+        return gap.min(-1).values * self.scene.metres_per_pixel
 
     def _actions(self, actions: Any) -> tuple[Tensor, Tensor]:
         """``[B, 2]`` float32 accelerations, m/s^2, checked and clipped; ``[B]`` bool clipped."""
@@ -299,6 +327,8 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         value, clipped = self._actions(actions)
         mpp = self.scene.metres_per_pixel
         b, n = self.num_envs, self.config.n_agents
+        if self.config.observation.frame == "egocentric":  # actions in the goal frame
+            value = from_frame(value, goal_frame(self.sim.state, CONTROLLED))
         control = torch.zeros(b, n, 2, device=self.device)
         control[:, CONTROLLED] = value / mpp
         limited = torch.zeros(b, dtype=torch.bool, device=self.device)
@@ -319,7 +349,14 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
             arrived, collision, self._steps, self.config.max_steps, self.terminate_on_collision
         )
         done = terminated | truncated
-        obs, distance = self._observe(self._terminal_state(before, arrived))
+        terminal = self._terminal_state(before, arrived)
+        d_px = distances_from(terminal, CONTROLLED)
+        reward = outcome.reward[:, CONTROLLED]
+        if self.config.reward.discomfort_per_m_s != 0.0:
+            reward = reward + discomfort_penalty(
+                self._gap_m(d_px), collision, self.config.reward, self.config.dt
+            )
+        obs, distance = self._observe(terminal, d_px)
         self._min_distance = torch.minimum(self._min_distance, distance)
         elapsed = self._steps.to(torch.float32) * self.config.dt
         info = {
@@ -337,7 +374,7 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         infos: dict[str, Any] = {k: v.cpu().numpy() for k, v in info.items()}
         for key in ("is_success", "time_to_goal"):  # meaningful on the last / arrival step
             infos[f"_{key}"] = (done if key == "is_success" else arrived).cpu().numpy()
-        reward = outcome.reward[:, CONTROLLED].cpu().numpy().astype(np.float32)
+        reward = reward.cpu().numpy().astype(np.float32)
         obs_np = obs.cpu().numpy()
         if bool(done.any()):
             done_np = done.cpu().numpy()

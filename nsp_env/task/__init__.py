@@ -12,10 +12,11 @@ The simulator moves the crowd; these functions say what the motion means for RL,
 
 from nsp_env.task.arrival import ARRIVAL_MODES, endpoint_arrival, reached_goal, swept_arrival
 from nsp_env.task.episode import episode_end, truncated_at
-from nsp_env.task.reward import navigation_reward
+from nsp_env.task.reward import discomfort_penalty, navigation_reward
 
 __all__ = [
     "ARRIVAL_MODES",
+    "discomfort_penalty",
     "endpoint_arrival",
     "episode_end",
     "navigation_reward",

@@ -38,3 +38,13 @@ def navigation_reward(
         + config.time_per_step
     )
     return torch.where(alive, reward, torch.zeros_like(reward))
+
+
+def discomfort_penalty(gap_m: Tensor, colliding: Tensor, config: RewardConfig, dt: float) -> Tensor:
+    """Personal-space term: discomfort_per_m_s * (gap - discomfort_distance_m) * dt while the
+    gap (centre distance minus both radii, m) to the nearest other agent is below
+    ``discomfort_distance_m`` and the agent is not in contact (a contact pays the collision
+    penalty instead, as in CrowdNav); 0 otherwise. Shaped like ``gap_m``."""
+    inside = (gap_m < config.discomfort_distance_m) & ~colliding
+    penalty = config.discomfort_per_m_s * (gap_m - config.discomfort_distance_m) * dt
+    return torch.where(inside, penalty, torch.zeros_like(penalty))
