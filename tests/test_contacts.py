@@ -201,3 +201,17 @@ def test_ledger_over_window_with_detector() -> None:
     ref = brute_force_contacts(pos, alive, R)
     assert led.pair_counts.tolist() == torch.bincount(ref[:, 0], minlength=2).tolist()
     assert torch.equal(led.pairs, ref)
+
+
+@pytest.mark.parametrize("n", [2, 21, 48])
+def test_dense_small_crowd_detection_equals_the_pymunk_path(n: int, monkeypatch) -> None:
+    """N <= DENSE_MAX_AGENTS tests all pairs directly; pymunk's broadphase gives the same."""
+    import nsp_env.physics.contacts as contacts
+
+    pos, alive = _crowd(7, 3, n)
+    alive[1, 0] = False
+    det = ContactDetector(3, n, R)
+    dense = det.detect(pos, alive)
+    assert torch.equal(dense, brute_force_contacts(pos, alive, R))
+    monkeypatch.setattr(contacts, "DENSE_MAX_AGENTS", 0)
+    assert torch.equal(ContactDetector(3, n, R).detect(pos, alive), dense)

@@ -113,6 +113,11 @@ def _radii_tensor(radius_px: float | np.ndarray | torch.Tensor, b: int, n: int) 
     return r.contiguous()
 
 
+#: SENSE detection tests all pairs directly (no pymunk broadphase) up to this many agents per
+#: environment: B x N (N - 1) / 2 float64 tests cost less than B pymunk steps there.
+DENSE_MAX_AGENTS = 48
+
+
 def _exact_filter(
     pos64: np.ndarray,
     radii64: np.ndarray,
@@ -394,6 +399,8 @@ class ContactDetector:
         _check_points("positions", positions, b, n)
         _check_alive(alive, b, n)
         pos64, alive_np = self._prepare(positions, alive)
+        if n <= DENSE_MAX_AGENTS:
+            return self._detect_dense(pos64, alive_np).to(positions.device)
         cands = []
         for e in range(b):
             # Zero velocities and collision_bias = 1 (no bias impulses): the step moves nothing,
@@ -402,6 +409,17 @@ class ContactDetector:
             self.spaces[e].step(1.0)
             cands.append(self._candidates(e))
         return self._finish(cands, pos64, alive_np).to(positions.device)
+
+    def _detect_dense(self, pos64: np.ndarray, alive: np.ndarray) -> torch.Tensor:
+        """All N (N - 1) / 2 pairs of every environment through `_exact_filter`: for small
+        crowds this is faster than B pymunk broadphase steps and gives the same pairs (the
+        exact filter decides either way; pymunk only proposes candidates)."""
+        b, n = self.n_envs, self.n_agents
+        i, j = np.triu_indices(n, k=1)
+        env = np.repeat(np.arange(b, dtype=np.int64), len(i))
+        i, j = np.tile(i, b), np.tile(j, b)
+        keep = _exact_filter(pos64, self._radius_np, alive, env, i, j)
+        return _rows(env[keep], i[keep], j[keep], n)
 
     def resolve(
         self,
