@@ -78,3 +78,13 @@ def test_benchmark_scenario_is_the_same_for_everyone():
     # Starts never overlap (JuPedSim refuses overlapping agents): >= 1.0 m apart.
     gaps = np.linalg.norm(start[:, None] - start[None], axis=-1) + 1e9 * np.eye(200)
     assert gaps.min() * scenario.METRES_PER_PIXEL >= 1.0 - 1e-9
+
+
+def test_env_steps_measures_every_api() -> None:
+    from benchmarks.env_steps import APIS, measure_env_steps
+
+    for api in APIS:
+        row = measure_env_steps(api, "sf25", n_envs=2, min_seconds=0.0, min_steps=3)
+        assert row["api"] == api and row["steps"] >= 3
+        assert row["B"] == (1 if api == "single" else 2)
+        assert row["env_steps_per_s"] > 0

@@ -10,6 +10,12 @@ agents only (`nsp_env.env.observation.agent_observations`).
                               vectorization_mode="vector_entry_point", scene="corridor",
                               n_background=20, background_policy="sf25")
 
+Task
+    by default the social-navigation task (`default_vector_config`): egocentric goal-frame
+    observations in [-1, 1] with goal-frame actions (`ObservationConfig(frame="egocentric")`),
+    `RewardConfig.crowdnav` (success, collision, discomfort, time cost, progress shaping) and a
+    background that keeps its density. ``config=CrowdConfig(on_goal="respawn")`` is
+    `CrowdNavEnv`'s world-axes task. Spaces are bounded wherever the values are.
 Autoreset
     ``AutoresetMode.SAME_STEP`` (``metadata["autoreset_mode"]``): the step that ends an episode
     (arrival, collision with ``terminate_on_collision``, or the time limit) also starts the
