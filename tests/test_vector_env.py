@@ -24,6 +24,7 @@ from nsp_env.env.observation import (
     egocentric_observations,
 )
 from nsp_env.env.registration import CROWDNAV_ID
+from nsp_env.env.vector_env import default_vector_config
 from nsp_env.scenes import load_scene
 
 SMALL = {"scene": "corridor", "n_background": 8, "background_policy": "sf25"}
@@ -72,12 +73,16 @@ def test_agent_observations_match_the_all_agent_builder():
     torch.testing.assert_close(got, reference[:, 0])
 
 
-def test_one_environment_is_crowdnav_step_for_step():
+@pytest.mark.parametrize("task", ["world", "social-navigation"])
+def test_one_environment_is_crowdnav_step_for_step(task):
     """B = 1 with seed s reproduces CrowdNavEnv.reset(seed=s) and its steps until the end
-    (to float32 rounding: the speed clip divides in float32 here, in float64 there)."""
-    world = CrowdConfig(on_goal="respawn")  # CrowdNavEnv's default task
-    single = CrowdNavEnv(**SMALL, max_steps=40, config=world)
-    vector = CrowdNavVectorEnv(1, **SMALL, max_steps=40, config=world)
+    (to float32 rounding: the speed clip divides in float32 here, in float64 there), for
+    CrowdNavEnv's default task and for the vector env's."""
+    # CrowdNavEnv's default task, or the vector env's
+    config = CrowdConfig(on_goal="respawn") if task == "world" else default_vector_config()
+    single = CrowdNavEnv(**SMALL, max_steps=40, config=config)
+    vector = CrowdNavVectorEnv(1, **SMALL, max_steps=40, config=config)
+    assert single.observation_space == vector.single_observation_space or task == "world"
     obs_s, _ = single.reset(seed=7)
     obs_v, _ = vector.reset(seed=7)
     np.testing.assert_array_equal(obs_v[0], obs_s)

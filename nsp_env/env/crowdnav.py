@@ -64,11 +64,12 @@ import torch
 
 from nsp_env.crowd_models import default_crowd_model
 from nsp_env.env.config import CrowdConfig
-from nsp_env.env.observation import build_observations
+from nsp_env.env.observation import controlled_observations, from_frame, goal_frame
 from nsp_env.env.parallel_env import ActionError, as_action
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
+from nsp_env.task import discomfort_penalty
 
 RESET_OPTIONS = ("positions_px", "goals_px")
 CONTROLLED = 0  #: the controlled agent's slot
@@ -282,9 +283,14 @@ class CrowdNavEnv(gymnasium.Env):
         self._controlled[0, CONTROLLED] = True
         a = config.max_acceleration_mps2
         self.action_space = gymnasium.spaces.Box(-a, a, (2,), np.float32)
-        self.observation_space = gymnasium.spaces.Box(
-            -np.inf, np.inf, (self.sim.observation_size,), np.float32
-        )
+        if config.observation.frame == "egocentric":  # every entry in [-1, 1]
+            k, r = config.observation.n_neighbours, config.observation.n_rays
+            low = np.array([0, -1, -1, 0] + [-1, -1, -1, -1, 0] * k + [0] * r, np.float32)
+            self.observation_space = gymnasium.spaces.Box(low, np.ones_like(low), dtype=np.float32)
+        else:
+            self.observation_space = gymnasium.spaces.Box(
+                -np.inf, np.inf, (self.sim.observation_size,), np.float32
+            )
         self.metadata = {
             **self.metadata,
             "dt": config.dt,
@@ -318,24 +324,31 @@ class CrowdNavEnv(gymnasium.Env):
         return float(d.min()) * self.scene.metres_per_pixel
 
     def _observation(self, before=None) -> np.ndarray:
-        """Slot 0's row of the simulator's observations.
+        """Slot 0's observation (`controlled_observations`: the same vector as its row of
+        the simulator's ``observe()`` in world axes, built for slot 0 alone).
 
         On arrival (``before`` given) the simulator has either removed the agent (on_goal
         "leave") or given it a new goal ("respawn"); the terminal observation is then built from
         the state with the agent present and its finished goal, so it shows where it arrived.
         """
-        if before is None:
-            return self.sim.observe()[0, CONTROLLED].numpy()
-        s = self.sim.state
-        alive, goal, time_left = s.alive.clone(), s.goal.clone(), s.time_left.clone()
-        alive[0, CONTROLLED] = True
-        goal[0, CONTROLLED] = before.goal[0, CONTROLLED]
-        time_left[0, CONTROLLED] = before.time_left[0, CONTROLLED] - self.config.dt
-        state = s.replace(alive=alive, goal=goal, time_left=time_left)
-        obs = build_observations(
-            state, self.sim.rays, self.scene.metres_per_pixel, self.config.observation
+        state = self.sim.state
+        if before is not None:
+            alive, goal = state.alive.clone(), state.goal.clone()
+            time_left = state.time_left.clone()
+            alive[0, CONTROLLED] = True
+            goal[0, CONTROLLED] = before.goal[0, CONTROLLED]
+            time_left[0, CONTROLLED] = before.time_left[0, CONTROLLED] - self.config.dt
+            state = state.replace(alive=alive, goal=goal, time_left=time_left)
+        left = torch.tensor([1.0 - self.sim.step_count / self.config.max_steps])
+        obs = controlled_observations(
+            state,
+            CONTROLLED,
+            self.sim.rays,
+            self.scene.metres_per_pixel,
+            self.config.observation,
+            left,
         )
-        return obs[0, CONTROLLED].numpy()
+        return obs[0].numpy()
 
     def _validate(self, action: Any) -> tuple[np.ndarray, bool]:
         value = as_action(action)
@@ -403,8 +416,11 @@ class CrowdNavEnv(gymnasium.Env):
         value, clipped = self._validate(action)
         mpp = self.scene.metres_per_pixel
         n = self.config.n_agents
+        accel = torch.from_numpy(value).to(torch.float32)[None]
+        if self.config.observation.frame == "egocentric":  # actions in the goal frame
+            accel = from_frame(accel, goal_frame(self.sim.state, CONTROLLED))
         control = torch.zeros(1, n, 2)
-        control[0, CONTROLLED] = torch.from_numpy(value / mpp).to(torch.float32)
+        control[0, CONTROLLED] = accel[0] / mpp
         limited = False
         if self.max_speed_mps is not None:
             v_max = self.max_speed_mps / mpp
@@ -449,7 +465,12 @@ class CrowdNavEnv(gymnasium.Env):
         obs = self._observation(before if arrived else None)
         if self.render_mode == "human":
             self.render()
-        return obs, float(outcome.reward[0, CONTROLLED]), terminated, truncated, info
+        reward = float(outcome.reward[0, CONTROLLED])
+        rw = self.config.reward
+        if rw.discomfort_per_m_s != 0.0:
+            gap = torch.tensor(d - self.radius_m - self.crowd_radius_m)
+            reward += float(discomfort_penalty(gap, torch.tensor(collision), rw, self.config.dt))
+        return obs, reward, terminated, truncated, info
 
     # -- rendering -------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

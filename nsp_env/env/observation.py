@@ -273,3 +273,21 @@ def egocentric_observations(
         parts.append(ray_px / rays.range_px)
     obs = torch.cat(parts, -1)
     return torch.where(state.alive[:, agent, None], obs, 0.0).to(torch.float32)
+
+
+def controlled_observations(
+    state: CrowdState,
+    agent: int,
+    rays: RayCaster,
+    metres_per_pixel: float,
+    config: ObservationConfig,
+    time_fraction_left: Tensor,
+    distance_px: Tensor | None = None,
+) -> Tensor:
+    """``[B, D]`` observations of slot ``agent`` in ``config.frame``: `agent_observations`
+    (world axes) or `egocentric_observations` (goal frame; uses ``time_fraction_left``)."""
+    if config.frame == "egocentric":
+        return egocentric_observations(
+            state, agent, rays, metres_per_pixel, config, time_fraction_left, distance_px
+        )
+    return agent_observations(state, agent, rays, metres_per_pixel, config, distance_px)

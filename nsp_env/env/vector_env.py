@@ -48,9 +48,8 @@ from nsp_env.env.config import CrowdConfig, ObservationConfig, RewardConfig
 from nsp_env.env.crowdnav import CONTROLLED, crowdnav_setup
 from nsp_env.env.observation import (
     NEIGHBOUR_FEATURES,
-    agent_observations,
+    controlled_observations,
     distances_from,
-    egocentric_observations,
     from_frame,
     goal_frame,
     observation_size,
@@ -207,14 +206,11 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         nearest other agent, m (inf if none)."""
         state = self.sim.state if state is None else state
         d = distances_from(state, CONTROLLED) if distance_px is None else distance_px
-        mpp, obs_cfg = self.scene.metres_per_pixel, self.config.observation
-        if obs_cfg.frame == "egocentric":
-            left = 1.0 - self._steps.to(torch.float32) / self.config.max_steps
-            obs = egocentric_observations(
-                state, CONTROLLED, self.sim.rays, mpp, obs_cfg, left, distance_px=d
-            )
-        else:
-            obs = agent_observations(state, CONTROLLED, self.sim.rays, mpp, obs_cfg, distance_px=d)
+        mpp = self.scene.metres_per_pixel
+        left = 1.0 - self._steps.to(torch.float32) / self.config.max_steps
+        obs = controlled_observations(
+            state, CONTROLLED, self.sim.rays, mpp, self.config.observation, left, distance_px=d
+        )
         return obs, d.min(-1).values * mpp
 
     def _gap_m(self, distance_px: Tensor) -> Tensor:
