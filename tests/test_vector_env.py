@@ -248,3 +248,29 @@ def test_egocentric_actions_are_in_the_goal_frame_and_discomfort_is_paid():
     cos = float(torch.dot(v, to_goal) / (v.norm() * to_goal.norm()))
     assert cos == pytest.approx(1.0, abs=1e-4)
     assert float(v.norm()) * envs.scene.metres_per_pixel == pytest.approx(0.8, rel=1e-4)
+
+
+@pytest.mark.parametrize("visible", [True, False])
+def test_invisible_robot_is_ignored_by_the_crowd(visible):
+    """A pedestrian walking at a standing robot 1 m ahead is repelled by it only if visible."""
+    env = CrowdNavEnv(
+        scene="plaza", n_background=1, background_policy="sf25", robot_visible=visible
+    )
+    mpp = env.scene.metres_per_pixel
+    robot = np.array([530.0, 300.0])
+    walker = robot + np.array([0.0, 1.0]) / mpp
+    env.reset(
+        seed=0,
+        options={
+            "positions_px": np.stack([robot, walker]),
+            "goals_px": np.stack([robot + np.array([5.0, 0.0]) / mpp, robot - 3.0 / mpp]),
+        },
+    )
+    env.step(np.zeros(2, np.float32))
+    f_col = env.sim.last_forces.pedestrian[0, 1]
+    assert (float(f_col.norm()) > 0) == visible
+    vector = CrowdNavVectorEnv(2, scene="plaza", n_background=3, robot_visible=visible)
+    assert (vector.sim.visible is None) == visible
+    if not visible:
+        assert vector.sim.visible[:, 0].tolist() == [False, False]
+        assert vector.sim.visible[:, 1:].all()

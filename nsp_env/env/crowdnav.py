@@ -75,6 +75,13 @@ RESET_OPTIONS = ("positions_px", "goals_px")
 CONTROLLED = 0  #: the controlled agent's slot
 
 
+def invisible_slot(n_envs: int, n_agents: int, slot: int, device: torch.device) -> torch.Tensor:
+    """``[B, N]`` visibility mask with ``slot`` invisible (`CrowdSimulator.visible`)."""
+    visible = torch.ones(n_envs, n_agents, dtype=torch.bool, device=device)
+    visible[:, slot] = False
+    return visible
+
+
 def default_background_policy() -> str:
     """``"nsp"`` when the SDD NSP checkpoint is shipped, else ``"sf25"`` (as ``nsp-env demo``)."""
     return default_crowd_model()
@@ -216,6 +223,9 @@ class CrowdNavEnv(gymnasium.Env):
             walk on to a new goal; the controlled agent's episode ends on arrival either way).
         max_steps: step limit (overrides ``config.max_steps``).
         terminate_on_collision: end the episode (``terminated``) at the first contact.
+        robot_visible: False makes the controlled agent invisible to the crowd (CrowdNav's
+            ``robot.visible = False``): it is nobody's neighbour in the background's F_col /
+            NSP, so the crowd does not avoid it; contacts still count.
         radius_m: the controlled agent's disc radius, m (a robot's footprint); None = the
             crowd's (``config.agent_radius_m``, else the scene's). It is slot 0's radius in the
             simulator: a contact with agent j is ``distance < radius_m + r_j``, solid walls keep
@@ -241,6 +251,7 @@ class CrowdNavEnv(gymnasium.Env):
         config: CrowdConfig | None = None,
         max_steps: int | None = None,
         terminate_on_collision: bool = False,
+        robot_visible: bool = True,
         radius_m: float | None = None,
         max_speed_mps: float | None = None,
         max_acceleration_mps2: float | None = None,
@@ -277,6 +288,9 @@ class CrowdNavEnv(gymnasium.Env):
         self.max_speed_mps = setup.max_speed_mps
         self.background_policy = setup.background_policy
         self.sim = CrowdSimulator(self.scene, config, n_envs=1, **setup.simulator_arguments)
+        self.robot_visible = bool(robot_visible)
+        if not self.robot_visible:
+            self.sim.visible = invisible_slot(1, config.n_agents, CONTROLLED, self.sim.device)
         self.render_mode = render_mode
         n = config.n_agents
         self._controlled = torch.zeros(1, n, dtype=torch.bool)

@@ -213,6 +213,10 @@ class CrowdSimulator:
             self.contact_mode,
         )
         self.ledger = ContactLedger(self.n_envs, self.n_agents)
+        #: optional ``[B, N]`` bool: agents the crowd's forces see; None = everyone. An agent
+        #: not visible (an invisible robot) is nobody's neighbour in F_col / NSP, but still
+        #: collides (contacts) and observes.
+        self.visible: Tensor | None = None
         self.generator = torch.Generator(self.device)
         self._seeded = False
         self.state: CrowdState | None = None
@@ -518,6 +522,7 @@ class CrowdSimulator:
             control=control,
             controlled=controlled,
             alpha=alpha,
+            visible=self.visible,
         )
         new = result.state
         if self.walls is not None:

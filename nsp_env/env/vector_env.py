@@ -45,7 +45,7 @@ from gymnasium.vector import AutoresetMode
 from torch import Tensor
 
 from nsp_env.env.config import CrowdConfig, ObservationConfig, RewardConfig
-from nsp_env.env.crowdnav import CONTROLLED, crowdnav_setup
+from nsp_env.env.crowdnav import CONTROLLED, crowdnav_setup, invisible_slot
 from nsp_env.env.observation import (
     NEIGHBOUR_FEATURES,
     controlled_observations,
@@ -91,7 +91,7 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: B.
         device: torch device of the simulator.
         Others: as `CrowdNavEnv` (scene, n_background, background_policy, config, max_steps,
-            terminate_on_collision, radius_m, max_speed_mps, max_acceleration_mps2,
+            terminate_on_collision, robot_visible, radius_m, max_speed_mps, max_acceleration_mps2,
             data_root); every environment has the same scene and settings.
     """
 
@@ -106,6 +106,7 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         config: CrowdConfig | None = None,
         max_steps: int | None = None,
         terminate_on_collision: bool = False,
+        robot_visible: bool = True,
         radius_m: float | None = None,
         max_speed_mps: float | None = None,
         max_acceleration_mps2: float | None = None,
@@ -145,6 +146,11 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
             **setup.simulator_arguments,
         )
         self.device = self.sim.device
+        self.robot_visible = bool(robot_visible)
+        if not self.robot_visible:
+            self.sim.visible = invisible_slot(
+                self.num_envs, self.config.n_agents, CONTROLLED, self.device
+            )
         b, n = self.num_envs, self.config.n_agents
         self._controlled = torch.zeros(b, n, dtype=torch.bool, device=self.device)
         self._controlled[:, CONTROLLED] = True

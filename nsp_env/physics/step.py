@@ -46,13 +46,21 @@ class StepResult:
 
 
 def compute_forces(
-    state: CrowdState, field: ObstacleField, source: ParameterSource, config: ForceConfig
+    state: CrowdState,
+    field: ObstacleField,
+    source: ParameterSource,
+    config: ForceConfig,
+    visible: Tensor | None = None,
 ) -> tuple[Forces, NeighbourPairs, ForceParameters]:
-    """F_goal, F_col and F_env of the current state, with theta from ``source``."""
+    """F_goal, F_col and F_env of the current state, with theta from ``source``.
+
+    ``visible``: optional ``[B, N]`` bool; agents not visible are nobody's neighbour (the crowd
+    ignores them: an invisible robot, as in CrowdNav) and have no neighbours themselves.
+    """
     pairs = find_neighbours(
         state.position,
         state.velocity,
-        state.alive,
+        state.alive if visible is None else state.alive & visible,
         config.r_col,
         config.omega,
         config.max_neighbours,
@@ -95,6 +103,7 @@ def step(
     controlled: Tensor | None = None,
     alpha: Tensor | None = None,
     integrator: Integrator = semi_implicit_euler,
+    visible: Tensor | None = None,
 ) -> StepResult:
     """Advance the crowd by ``config.dt``.
 
@@ -108,9 +117,10 @@ def step(
         controlled: ``[B, N]`` bool, which agents follow ``control``; all of them when None.
         alpha: optional ``[B, N, 2]`` stochastic position term (px), e.g. the CVAE's sample.
         integrator: the update rule (semi-implicit Euler by default).
+        visible: optional ``[B, N]`` bool, agents the others see (`compute_forces`).
     """
     # Forces are computed for everyone, controlled or not, so they can be inspected and drawn.
-    forces, pairs, theta = compute_forces(state, field, source, config)
+    forces, pairs, theta = compute_forces(state, field, source, config, visible)
     acceleration = forces.total
     if control is not None:
         mask = state.alive if controlled is None else controlled & state.alive
