@@ -274,3 +274,16 @@ def test_invisible_robot_is_ignored_by_the_crowd(visible):
     if not visible:
         assert vector.sim.visible[:, 0].tolist() == [False, False]
         assert vector.sim.visible[:, 1:].all()
+
+
+def test_crowdnav_robot_preset():
+    env = CrowdNavVectorEnv(2, scene="plaza", n_background=3, robot="crowdnav")
+    assert env.radius_m == pytest.approx(0.3)
+    assert env.max_speed_mps == pytest.approx(1.0)
+    assert env.config.max_acceleration_mps2 == pytest.approx(2.5)
+    assert not env.robot_visible and not env.sim.visible[:, 0].any()
+    single = CrowdNavEnv(scene="plaza", n_background=3, robot="crowdnav", radius_m=0.5)
+    assert single.radius_m == pytest.approx(0.5)  # an explicit argument wins
+    assert single.action_space.high.tolist() == [2.5, 2.5]
+    with pytest.raises(ValueError, match="unknown robot preset"):
+        CrowdNavEnv(scene="plaza", n_background=3, robot="pr2")

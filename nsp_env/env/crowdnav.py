@@ -75,6 +75,64 @@ RESET_OPTIONS = ("positions_px", "goals_px")
 CONTROLLED = 0  #: the controlled agent's slot
 
 
+@dataclasses.dataclass(frozen=True)
+class RobotPreset:
+    """A robot's footprint and limits for the controlled agent.
+
+    Attributes:
+        radius_m: disc radius, m.
+        max_speed_mps: speed limit, m/s.
+        max_acceleration_mps2: action bound, m/s^2.
+        visible: whether the crowd sees it (`CrowdNavEnv`'s ``robot_visible``).
+    """
+
+    radius_m: float
+    max_speed_mps: float
+    max_acceleration_mps2: float
+    visible: bool
+
+
+#: CrowdNav's robot (Chen et al. 2019; its env config: ``robot.radius = 0.3``,
+#: ``robot.v_pref = 1``, ``robot.visible = False``). CrowdNav sets the velocity directly; here
+#: reaching v_pref from rest within one 0.4 s step takes 1 / 0.4 = 2.5 m/s^2.
+ROBOT_PRESETS: dict[str, RobotPreset] = {
+    "crowdnav": RobotPreset(
+        radius_m=0.3, max_speed_mps=1.0, max_acceleration_mps2=2.5, visible=False
+    ),
+}
+
+
+def apply_robot_preset(
+    robot: str | RobotPreset | None,
+    radius_m: float | None,
+    max_speed_mps: float | None,
+    max_acceleration_mps2: float | None,
+    robot_visible: bool | None,
+) -> tuple[float | None, float | None, float | None, bool]:
+    """Fill the arguments not given explicitly from the preset ``robot`` (a name of
+    `ROBOT_PRESETS` or a `RobotPreset`); None keeps the pedestrian defaults."""
+    if robot is None:
+        return (
+            radius_m,
+            max_speed_mps,
+            max_acceleration_mps2,
+            (True if robot_visible is None else bool(robot_visible)),
+        )
+    if isinstance(robot, str):
+        if robot not in ROBOT_PRESETS:
+            raise ValueError(
+                f"unknown robot preset {robot!r}; known: {', '.join(sorted(ROBOT_PRESETS))} "
+                "(or pass a RobotPreset, or radius_m / max_speed_mps / max_acceleration_mps2)"
+            )
+        robot = ROBOT_PRESETS[robot]
+    return (
+        robot.radius_m if radius_m is None else radius_m,
+        robot.max_speed_mps if max_speed_mps is None else max_speed_mps,
+        robot.max_acceleration_mps2 if max_acceleration_mps2 is None else max_acceleration_mps2,
+        robot.visible if robot_visible is None else bool(robot_visible),
+    )
+
+
 def invisible_slot(n_envs: int, n_agents: int, slot: int, device: torch.device) -> torch.Tensor:
     """``[B, N]`` visibility mask with ``slot`` invisible (`CrowdSimulator.visible`)."""
     visible = torch.ones(n_envs, n_agents, dtype=torch.bool, device=device)
@@ -225,7 +283,11 @@ class CrowdNavEnv(gymnasium.Env):
         terminate_on_collision: end the episode (``terminated``) at the first contact.
         robot_visible: False makes the controlled agent invisible to the crowd (CrowdNav's
             ``robot.visible = False``): it is nobody's neighbour in the background's F_col /
-            NSP, so the crowd does not avoid it; contacts still count.
+            NSP, so the crowd does not avoid it; contacts still count. None: visible, or the
+            robot preset's.
+        robot: a robot preset (``"crowdnav"``: CrowdNav's 0.3 m, 1 m/s, invisible robot, with
+            2.5 m/s^2; `ROBOT_PRESETS`) or a `RobotPreset`; it fills radius_m, max_speed_mps,
+            max_acceleration_mps2 and robot_visible where those are not given.
         radius_m: the controlled agent's disc radius, m (a robot's footprint); None = the
             crowd's (``config.agent_radius_m``, else the scene's). It is slot 0's radius in the
             simulator: a contact with agent j is ``distance < radius_m + r_j``, solid walls keep
@@ -251,7 +313,8 @@ class CrowdNavEnv(gymnasium.Env):
         config: CrowdConfig | None = None,
         max_steps: int | None = None,
         terminate_on_collision: bool = False,
-        robot_visible: bool = True,
+        robot_visible: bool | None = None,
+        robot: str | RobotPreset | None = None,
         radius_m: float | None = None,
         max_speed_mps: float | None = None,
         max_acceleration_mps2: float | None = None,
@@ -268,6 +331,9 @@ class CrowdNavEnv(gymnasium.Env):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
+        radius_m, max_speed_mps, max_acceleration_mps2, robot_visible = apply_robot_preset(
+            robot, radius_m, max_speed_mps, max_acceleration_mps2, robot_visible
+        )
         setup = crowdnav_setup(
             scene,
             n_background=n_background,

@@ -45,7 +45,13 @@ from gymnasium.vector import AutoresetMode
 from torch import Tensor
 
 from nsp_env.env.config import CrowdConfig, ObservationConfig, RewardConfig
-from nsp_env.env.crowdnav import CONTROLLED, crowdnav_setup, invisible_slot
+from nsp_env.env.crowdnav import (
+    CONTROLLED,
+    RobotPreset,
+    apply_robot_preset,
+    crowdnav_setup,
+    invisible_slot,
+)
 from nsp_env.env.observation import (
     NEIGHBOUR_FEATURES,
     controlled_observations,
@@ -91,8 +97,8 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: B.
         device: torch device of the simulator.
         Others: as `CrowdNavEnv` (scene, n_background, background_policy, config, max_steps,
-            terminate_on_collision, robot_visible, radius_m, max_speed_mps, max_acceleration_mps2,
-            data_root); every environment has the same scene and settings.
+            terminate_on_collision, robot_visible, robot, radius_m, max_speed_mps,
+            max_acceleration_mps2, data_root); every environment has the same scene and settings.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"]}
@@ -106,7 +112,8 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         config: CrowdConfig | None = None,
         max_steps: int | None = None,
         terminate_on_collision: bool = False,
-        robot_visible: bool = True,
+        robot_visible: bool | None = None,
+        robot: str | RobotPreset | None = None,
         radius_m: float | None = None,
         max_speed_mps: float | None = None,
         max_acceleration_mps2: float | None = None,
@@ -120,6 +127,9 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if config is None:
             config = default_vector_config()
+        radius_m, max_speed_mps, max_acceleration_mps2, robot_visible = apply_robot_preset(
+            robot, radius_m, max_speed_mps, max_acceleration_mps2, robot_visible
+        )
         setup = crowdnav_setup(
             scene,
             n_background=n_background,
