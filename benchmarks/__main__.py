@@ -14,7 +14,8 @@ Sections
               fixed-parameter physics step.
     training  seconds per epoch of training stages 1 and 2 on SDD (needs the data).
     envs      env-steps/s of the RL edges (CrowdNav: single env, vector env at B = 8, 32,
-              64, 128, the SB3 VecEnv adapter at B = 64), sf25 and NSP backgrounds, corridor
+              64, 128, the SB3 VecEnv adapter at B = 64, the multi-agent tensor env at
+              B = 32 x 4 learned agents), sf25 and NSP backgrounds, corridor
               with 20 background pedestrians (`benchmarks.env_steps`).
 
 All times are float32 on CPU with ``--threads`` torch threads (2 by default, the machine's
@@ -44,6 +45,7 @@ def env_rows(envs, models, threads: int) -> list[dict]:
     configs = [("single", m, 1) for m in models]
     configs += [("vector", m, b) for m in models for b in envs]
     configs += [("sb3", m, 64 if 64 in envs else max(envs)) for m in models]
+    configs += [("tensor", m, 32 if 32 in envs else max(envs)) for m in models]
     rows = []
     for api, model, b in configs:
         row = run_isolated(env_steps.measure_env_steps, threads, api=api, model=model, n_envs=b)

@@ -2,7 +2,9 @@
 
 single  = `CrowdNavEnv` (one crowd per ``step``);
 vector  = `CrowdNavVectorEnv` (B crowds in one batched simulator step, SAME_STEP autoreset);
-sb3     = `CrowdNavSB3VecEnv` over the vector env (``step_async`` + ``step_wait``).
+sb3     = `CrowdNavSB3VecEnv` over the vector env (``step_async`` + ``step_wait``);
+tensor  = `CrowdTensorEnv`, B crowds x 4 learned agents (rate counts crowd steps; x 4 for
+          agent steps).
 
 Scene corridor, 20 background pedestrians (the issue's set-up), episodes of at most 150
 steps, uniform random actions from a seeded generator (finished episodes restart inside the
@@ -15,7 +17,7 @@ import time
 
 import numpy as np
 
-APIS = ("single", "vector", "sb3")
+APIS = ("single", "vector", "sb3", "tensor")
 SETUP = {"scene": "corridor", "n_background": 20, "max_steps": 150}
 
 
@@ -55,6 +57,21 @@ def measure_env_steps(
             def step() -> None:
                 venv.step_async(rng.uniform(-5, 5, (n_envs, 2)).astype(np.float32))
                 venv.step_wait()
+
+    elif api == "tensor":
+        import torch
+
+        from nsp_env.env import CrowdTensorEnv
+
+        tensor = CrowdTensorEnv(
+            n_envs, 4, background_policy=model, scene=SETUP["scene"],
+            n_background=SETUP["n_background"] - 3, max_steps=SETUP["max_steps"],
+        )  # fmt: skip
+        tensor.reset(seed=0)
+        generator = torch.Generator().manual_seed(0)
+
+        def step() -> None:
+            tensor.step(10 * torch.rand(n_envs, 4, 2, generator=generator) - 5)
 
     else:
         raise ValueError(f"api must be one of {APIS}, got {api!r}")

@@ -5,6 +5,7 @@ from nsp_env.env.observation import observation_size
 from nsp_env.env.parallel_env import ActionError, CrowdEnv
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome
 from nsp_env.env.spawning import SpawnError, SpawnSampler
+from nsp_env.env.tensor_env import CrowdTensorEnv
 from nsp_env.env.vector_env import CrowdNavVectorEnv
 
 __all__ = [
@@ -13,6 +14,7 @@ __all__ = [
     "CrowdEnv",
     "CrowdNavVectorEnv",
     "CrowdSimulator",
+    "CrowdTensorEnv",
     "ObservationConfig",
     "RewardConfig",
     "SpawnConfig",
