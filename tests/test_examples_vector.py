@@ -23,3 +23,14 @@ def test_sb3_vector_example_smoke(tmp_path: Path) -> None:
     assert 0.0 <= result["episodes_with_contact"] <= 1.0
     assert json.loads((tmp_path / "results.json").read_text()) == result
     assert (tmp_path / "ppo_crowdnav_vec.zip").stat().st_size > 0
+
+
+def test_torchrl_vector_example_smoke(tmp_path: Path) -> None:
+    pytest.importorskip("torchrl")
+    path = EXAMPLE.parent / "torchrl_vector_crowdnav.py"
+    spec = importlib.util.spec_from_file_location("torchrl_vector_crowdnav", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    summary = example.main(["--smoke", "--out", str(tmp_path)])
+    assert [row["env_steps"] for row in summary["history"]] == [32, 64]
+    assert (tmp_path / "policy.pt").stat().st_size > 0
