@@ -184,7 +184,8 @@ def _window_config(window) -> CrowdConfig:
         walls="none",  # only the paper's physics acts
         contact_mode="sense",
         max_desired_speed_mps=None,
-        goal_radius_m=1e-6,  # nobody leaves the scene on arrival
+        goal_radius_m=1e-6,  # nobody leaves the scene on arrival:
+        arrival="endpoint",  # a swept step can pass within 1e-6 m of the goal (the window's end)
     )
 
 
@@ -623,7 +624,8 @@ def test_replay_dataset_window_next_to_simulated_agents(nsp, nsp_windows, data_r
     replay = ReplayPolicy.from_windows(window, n_agents=n, start_frame=7)
     background = MixedPolicy([(replay.driven, replay)], default=NSPPolicy(model))
     scene = load_scene(f"sdd/{window.scene_names[0]}", root=data_root)
-    config = CrowdConfig(n_agents=n, walls="none", goal_radius_m=1e-6)
+    # Nobody leaves on arrival (an end-point test at 1e-6 m; a swept step may pass the goal).
+    config = CrowdConfig(n_agents=n, walls="none", goal_radius_m=1e-6, arrival="endpoint")
     sim = CrowdSimulator(scene, config, background_policy=background)
     spawned = sim.reset(seed=0)
     sim.reset(
