@@ -67,16 +67,82 @@ import torch
 from nsp_env.crowd_models import default_crowd_model
 from nsp_env.env.checks import check_count, check_keywords, check_options, check_seed
 from nsp_env.env.config import CrowdConfig
-from nsp_env.env.observation import build_observations
+from nsp_env.env.observation import controlled_observations, from_frame, goal_frame
 from nsp_env.env.parallel_env import ActionError, as_action
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
 from nsp_env.errors import ConfigError, excerpt
 from nsp_env.metrics.recorder import EpisodeRecorder
 from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
+from nsp_env.task import discomfort_penalty
 
 RESET_OPTIONS = ("positions_px", "goals_px")
 CONTROLLED = 0  #: the controlled agent's slot
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotPreset:
+    """A robot's footprint and limits for the controlled agent.
+
+    Attributes:
+        radius_m: disc radius, m.
+        max_speed_mps: speed limit, m/s.
+        max_acceleration_mps2: action bound, m/s^2.
+        visible: whether the crowd sees it (`CrowdNavEnv`'s ``robot_visible``).
+    """
+
+    radius_m: float
+    max_speed_mps: float
+    max_acceleration_mps2: float
+    visible: bool
+
+
+#: CrowdNav's robot (Chen et al. 2019; its env config: ``robot.radius = 0.3``,
+#: ``robot.v_pref = 1``, ``robot.visible = False``). CrowdNav sets the velocity directly; here
+#: reaching v_pref from rest within one 0.4 s step takes 1 / 0.4 = 2.5 m/s^2.
+ROBOT_PRESETS: dict[str, RobotPreset] = {
+    "crowdnav": RobotPreset(
+        radius_m=0.3, max_speed_mps=1.0, max_acceleration_mps2=2.5, visible=False
+    ),
+}
+
+
+def apply_robot_preset(
+    robot: str | RobotPreset | None,
+    radius_m: float | None,
+    max_speed_mps: float | None,
+    max_acceleration_mps2: float | None,
+    robot_visible: bool | None,
+) -> tuple[float | None, float | None, float | None, bool]:
+    """Fill the arguments not given explicitly from the preset ``robot`` (a name of
+    `ROBOT_PRESETS` or a `RobotPreset`); None keeps the pedestrian defaults."""
+    if robot is None:
+        return (
+            radius_m,
+            max_speed_mps,
+            max_acceleration_mps2,
+            (True if robot_visible is None else bool(robot_visible)),
+        )
+    if isinstance(robot, str):
+        if robot not in ROBOT_PRESETS:
+            raise ConfigError(
+                f"unknown robot preset {robot!r}; known: {', '.join(sorted(ROBOT_PRESETS))} "
+                "(or pass a RobotPreset, or radius_m / max_speed_mps / max_acceleration_mps2)"
+            )
+        robot = ROBOT_PRESETS[robot]
+    return (
+        robot.radius_m if radius_m is None else radius_m,
+        robot.max_speed_mps if max_speed_mps is None else max_speed_mps,
+        robot.max_acceleration_mps2 if max_acceleration_mps2 is None else max_acceleration_mps2,
+        robot.visible if robot_visible is None else bool(robot_visible),
+    )
+
+
+def invisible_slot(n_envs: int, n_agents: int, slot: int, device: torch.device) -> torch.Tensor:
+    """``[B, N]`` visibility mask with ``slot`` invisible (`CrowdSimulator.visible`)."""
+    visible = torch.ones(n_envs, n_agents, dtype=torch.bool, device=device)
+    visible[:, slot] = False
+    return visible
 
 
 def default_background_policy() -> str:
@@ -119,6 +185,87 @@ def _crowd_arguments(background_policy: Any, scene: Scene, config: CrowdConfig) 
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class CrowdNavSetup:
+    """The resolved arguments of a CrowdNav env (single or vector): scene, configuration,
+    radii, limits and the background crowd, shared by `CrowdNavEnv` and `CrowdNavVectorEnv`.
+
+    Attributes:
+        scene: the loaded scene.
+        config: the episode configuration, with ``n_agents = n_background + 1``.
+        radius_m: the controlled agent's disc radius, m.
+        crowd_radius_m: the background's disc radius, m.
+        max_speed_mps: the controlled agent's speed limit, m/s; None for none.
+        background_policy: what drives the background (a name, source or policy).
+        simulator_arguments: keyword arguments of `CrowdSimulator` (crowd model, force
+            configuration or background policy; per-slot radii when the robot's differs).
+    """
+
+    scene: Scene
+    config: CrowdConfig
+    radius_m: float
+    crowd_radius_m: float
+    max_speed_mps: float | None
+    background_policy: Any
+    simulator_arguments: dict
+
+
+def crowdnav_setup(
+    scene: str | Scene = "plaza",
+    n_background: int | None = 24,
+    background_policy: Any = None,
+    config: CrowdConfig | None = None,
+    max_steps: int | None = None,
+    radius_m: float | None = None,
+    max_speed_mps: float | None = None,
+    max_acceleration_mps2: float | None = None,
+    data_root: str | None = None,
+) -> CrowdNavSetup:
+    """Check and resolve CrowdNav's arguments (`CrowdNavEnv` documents them)."""
+    config = config or CrowdConfig(on_goal="respawn")
+    changes: dict[str, Any] = {}
+    if n_background is not None:
+        changes["n_agents"] = check_count(n_background, "n_background", minimum=0) + 1
+    if max_steps is not None:
+        changes["max_steps"] = check_count(max_steps, "max_steps")
+    if max_acceleration_mps2 is not None:
+        changes["max_acceleration_mps2"] = float(max_acceleration_mps2)
+    config = dataclasses.replace(config, **changes)
+    scene = load_scene(scene, root=data_root)
+    mpp = scene.metres_per_pixel
+    crowd_radius_m = (
+        scene.agent_radius_px * mpp if config.agent_radius_m is None else config.agent_radius_m
+    )
+    radii_px = None  # everyone has the crowd's radius
+    if radius_m is not None:
+        radius_m = float(radius_m)
+        if not (math.isfinite(radius_m) and radius_m > 0):
+            raise ConfigError(f"radius_m must be a positive number, got {radius_m}")
+        if not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
+            radii_px = torch.full((config.n_agents,), crowd_radius_m / mpp, dtype=torch.float64)
+            radii_px[CONTROLLED] = radius_m / mpp
+    if max_speed_mps is None:
+        max_speed_mps = config.max_desired_speed_mps
+    if max_speed_mps is not None and not max_speed_mps > 0:
+        raise ConfigError(f"max_speed_mps must be positive, got {max_speed_mps}")
+    if background_policy is None:
+        background_policy = default_background_policy()
+    arguments = _crowd_arguments(background_policy, scene, config)
+    if radii_px is not None:
+        arguments["agent_radius_px"] = radii_px
+    return CrowdNavSetup(
+        scene=scene,
+        config=config,
+        radius_m=crowd_radius_m if radii_px is None else radius_m,
+        crowd_radius_m=crowd_radius_m,
+        max_speed_mps=(
+            None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
+        ),
+        background_policy=background_policy,
+        simulator_arguments=arguments,
+    )
+
+
 class CrowdNavEnv(gymnasium.Env):
     """One controlled pedestrian or robot crossing a crowd (module docstring: the semantics).
 
@@ -137,6 +284,13 @@ class CrowdNavEnv(gymnasium.Env):
             walk on to a new goal; the controlled agent's episode ends on arrival either way).
         max_steps: step limit (overrides ``config.max_steps``).
         terminate_on_collision: end the episode (``terminated``) at the first contact.
+        robot_visible: False makes the controlled agent invisible to the crowd (CrowdNav's
+            ``robot.visible = False``): it is nobody's neighbour in the background's F_col /
+            NSP, so the crowd does not avoid it; contacts still count. None: visible, or the
+            robot preset's.
+        robot: a robot preset (``"crowdnav"``: CrowdNav's 0.3 m, 1 m/s, invisible robot, with
+            2.5 m/s^2; `ROBOT_PRESETS`) or a `RobotPreset`; it fills radius_m, max_speed_mps,
+            max_acceleration_mps2 and robot_visible where those are not given.
         radius_m: the controlled agent's disc radius, m (a robot's footprint); None = the
             crowd's (``config.agent_radius_m``, else the scene's). It is slot 0's radius in the
             simulator: a contact with agent j is ``distance < radius_m + r_j``, solid walls keep
@@ -162,6 +316,8 @@ class CrowdNavEnv(gymnasium.Env):
         config: CrowdConfig | None = None,
         max_steps: int | None = None,
         terminate_on_collision: bool = False,
+        robot_visible: bool | None = None,
+        robot: str | RobotPreset | None = None,
         radius_m: float | None = None,
         max_speed_mps: float | None = None,
         max_acceleration_mps2: float | None = None,
@@ -176,62 +332,51 @@ class CrowdNavEnv(gymnasium.Env):
             # crowd's tensors are small, and torch's OpenMP pool is not fork-safe: a forked
             # worker whose parent ran multi-threaded torch ops would hang on its first one.
             torch.set_num_threads(1)
-        config = config or CrowdConfig(on_goal="respawn")
-        changes: dict[str, Any] = {}
-        if n_background is not None:
-            changes["n_agents"] = check_count(n_background, "n_background", minimum=0) + 1
-        if max_steps is not None:
-            changes["max_steps"] = check_count(max_steps, "max_steps")
-        if max_acceleration_mps2 is not None:
-            changes["max_acceleration_mps2"] = float(max_acceleration_mps2)
-        config = dataclasses.replace(config, **changes)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ConfigError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        self.scene = load_scene(scene, root=data_root)
-        mpp = self.scene.metres_per_pixel
-        crowd_radius_m = (
-            self.scene.agent_radius_px * mpp
-            if config.agent_radius_m is None
-            else config.agent_radius_m
+        radius_m, max_speed_mps, max_acceleration_mps2, robot_visible = apply_robot_preset(
+            robot, radius_m, max_speed_mps, max_acceleration_mps2, robot_visible
         )
-        radii_px = None  # everyone has the crowd's radius
-        if radius_m is not None:
-            radius_m = float(radius_m)
-            if not (math.isfinite(radius_m) and radius_m > 0):
-                raise ConfigError(f"radius_m must be a positive number, got {radius_m}")
-            if not math.isclose(radius_m, crowd_radius_m, rel_tol=1e-6):
-                radii_px = torch.full((config.n_agents,), crowd_radius_m / mpp, dtype=torch.float64)
-                radii_px[CONTROLLED] = radius_m / mpp
-        if max_speed_mps is None:
-            max_speed_mps = config.max_desired_speed_mps
-        if max_speed_mps is not None and not max_speed_mps > 0:
-            raise ConfigError(f"max_speed_mps must be positive, got {max_speed_mps}")
+        setup = crowdnav_setup(
+            scene,
+            n_background=n_background,
+            background_policy=background_policy,
+            config=config,
+            max_steps=max_steps,
+            radius_m=radius_m,
+            max_speed_mps=max_speed_mps,
+            max_acceleration_mps2=max_acceleration_mps2,
+            data_root=data_root,
+        )
+        self.scene, config = setup.scene, setup.config
+        mpp = self.scene.metres_per_pixel
         self.config = config
         self.terminate_on_collision = bool(terminate_on_collision)
-        self.radius_m = crowd_radius_m if radii_px is None else radius_m
-        self.crowd_radius_m = crowd_radius_m
-        self.max_speed_mps = (
-            None if max_speed_mps is None or math.isinf(max_speed_mps) else float(max_speed_mps)
-        )
-        if background_policy is None:
-            background_policy = default_background_policy()
-        self.background_policy = background_policy
-        crowd_arguments = _crowd_arguments(background_policy, self.scene, config)
-        if radii_px is not None:
-            crowd_arguments["agent_radius_px"] = radii_px
-        self.sim = CrowdSimulator(self.scene, config, n_envs=1, **crowd_arguments)
+        self.radius_m = setup.radius_m
+        self.crowd_radius_m = setup.crowd_radius_m
+        self.max_speed_mps = setup.max_speed_mps
+        self.background_policy = setup.background_policy
+        self.sim = CrowdSimulator(self.scene, config, n_envs=1, **setup.simulator_arguments)
+        self.robot_visible = bool(robot_visible)
+        if not self.robot_visible:
+            self.sim.visible = invisible_slot(1, config.n_agents, CONTROLLED, self.sim.device)
         self.render_mode = render_mode
         n = config.n_agents
         self._controlled = torch.zeros(1, n, dtype=torch.bool)
         self._controlled[0, CONTROLLED] = True
         a = config.max_acceleration_mps2
         self.action_space = gymnasium.spaces.Box(-a, a, (2,), np.float32)
-        self.observation_space = gymnasium.spaces.Box(
-            -np.inf, np.inf, (self.sim.observation_size,), np.float32
-        )
+        if config.observation.frame == "egocentric":  # every entry in [-1, 1]
+            k, r = config.observation.n_neighbours, config.observation.n_rays
+            low = np.array([0, -1, -1, 0] + [-1, -1, -1, -1, 0] * k + [0] * r, np.float32)
+            self.observation_space = gymnasium.spaces.Box(low, np.ones_like(low), dtype=np.float32)
+        else:
+            self.observation_space = gymnasium.spaces.Box(
+                -np.inf, np.inf, (self.sim.observation_size,), np.float32
+            )
         self.metadata = {
             **self.metadata,
             "dt": config.dt,
@@ -266,24 +411,31 @@ class CrowdNavEnv(gymnasium.Env):
         return float(d.min()) * self.scene.metres_per_pixel
 
     def _observation(self, before=None) -> np.ndarray:
-        """Slot 0's row of the simulator's observations.
+        """Slot 0's observation (`controlled_observations`: the same vector as its row of
+        the simulator's ``observe()`` in world axes, built for slot 0 alone).
 
         On arrival (``before`` given) the simulator has either removed the agent (on_goal
         "leave") or given it a new goal ("respawn"); the terminal observation is then built from
         the state with the agent present and its finished goal, so it shows where it arrived.
         """
-        if before is None:
-            return self.sim.observe()[0, CONTROLLED].numpy()
-        s = self.sim.state
-        alive, goal, time_left = s.alive.clone(), s.goal.clone(), s.time_left.clone()
-        alive[0, CONTROLLED] = True
-        goal[0, CONTROLLED] = before.goal[0, CONTROLLED]
-        time_left[0, CONTROLLED] = before.time_left[0, CONTROLLED] - self.config.dt
-        state = s.replace(alive=alive, goal=goal, time_left=time_left)
-        obs = build_observations(
-            state, self.sim.rays, self.scene.metres_per_pixel, self.config.observation
+        state = self.sim.state
+        if before is not None:
+            alive, goal = state.alive.clone(), state.goal.clone()
+            time_left = state.time_left.clone()
+            alive[0, CONTROLLED] = True
+            goal[0, CONTROLLED] = before.goal[0, CONTROLLED]
+            time_left[0, CONTROLLED] = before.time_left[0, CONTROLLED] - self.config.dt
+            state = state.replace(alive=alive, goal=goal, time_left=time_left)
+        left = torch.tensor([1.0 - self.sim.step_count / self.config.max_steps])
+        obs = controlled_observations(
+            state,
+            CONTROLLED,
+            self.sim.rays,
+            self.scene.metres_per_pixel,
+            self.config.observation,
+            left,
         )
-        return obs[0, CONTROLLED].numpy()
+        return obs[0].numpy()
 
     def _validate(self, action: Any) -> tuple[np.ndarray, bool]:
         value = as_action(action)
@@ -355,8 +507,11 @@ class CrowdNavEnv(gymnasium.Env):
         value, clipped = self._validate(action)
         mpp = self.scene.metres_per_pixel
         n = self.config.n_agents
+        accel = torch.from_numpy(value).to(torch.float32)[None]
+        if self.config.observation.frame == "egocentric":  # actions in the goal frame
+            accel = from_frame(accel, goal_frame(self.sim.state, CONTROLLED))
         control = torch.zeros(1, n, 2)
-        control[0, CONTROLLED] = torch.from_numpy(value / mpp).to(torch.float32)
+        control[0, CONTROLLED] = accel[0] / mpp
         limited = False
         if self.max_speed_mps is not None:
             v_max = self.max_speed_mps / mpp
@@ -405,7 +560,12 @@ class CrowdNavEnv(gymnasium.Env):
         obs = self._observation(before if arrived else None)
         if self.render_mode == "human":
             self.render()
-        return obs, float(outcome.reward[0, CONTROLLED]), terminated, truncated, info
+        reward = float(outcome.reward[0, CONTROLLED])
+        rw = self.config.reward
+        if rw.discomfort_per_m_s != 0.0:
+            gap = torch.tensor(d - self.radius_m - self.crowd_radius_m)
+            reward += float(discomfort_penalty(gap, torch.tensor(collision), rw, self.config.dt))
+        return obs, reward, terminated, truncated, info
 
     # -- rendering -------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:
