@@ -6,6 +6,8 @@ import dataclasses
 import math
 from typing import Literal
 
+from nsp_env.routes.config import RouteConfig, StuckConfig
+
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
@@ -89,6 +91,10 @@ class CrowdConfig:
             (opt-in, for CPUs with AMX / AVX512-BF16: 1.5-2x faster steps from N = 1000 or
             B = 8 up, none at N <= 200; theta within bf16 rounding; state and outputs stay
             float32; docs/performance.md).
+        routes: geodesic routes round obstacles, reachable starts and goals
+            (`nsp_env.routes`; ``RouteConfig(mode="straight")`` is the paper's straight-line
+            goals and sampling, bit for bit).
+        stuck: when a pedestrian counts as stuck and whether it replans.
     """
 
     n_agents: int = 50
@@ -106,6 +112,8 @@ class CrowdConfig:
     spawn: SpawnConfig = dataclasses.field(default_factory=SpawnConfig)
     observation: ObservationConfig = dataclasses.field(default_factory=ObservationConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+    routes: RouteConfig = dataclasses.field(default_factory=RouteConfig)
+    stuck: StuckConfig = dataclasses.field(default_factory=StuckConfig)
 
     def __post_init__(self) -> None:
         if self.n_agents < 1:

@@ -9,6 +9,7 @@ metres in observations and rewards.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -26,6 +27,8 @@ from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
 from nsp_env.physics.state import CrowdState
 from nsp_env.physics.step import Forces, StepResult, step
 from nsp_env.physics.walls import WallConstraint
+from nsp_env.routes.planner import RoutePlanner
+from nsp_env.routes.stuck import StuckDetector
 from nsp_env.scenes.scene import Scene
 
 if TYPE_CHECKING:  # policies.base imports this module; the protocol is only needed for types
@@ -64,6 +67,9 @@ class StepOutcome:
         contacts: ``[P, 3]`` int64 (b, i, j) overlapping pairs after this step.
         forces: the three forces that acted during the step, px/s^2.
         physics: the raw physics step (neighbour pairs, tau / k, applied acceleration).
+        stuck: ``[B, N]`` bool, agents found stuck this step (alive, not arrived, displaced
+            under ``StuckConfig.min_displacement_m`` over its window); background ones were
+            given a new goal when ``StuckConfig.replan`` is "goal".
     """
 
     reward: Tensor
@@ -74,6 +80,11 @@ class StepOutcome:
     contacts: Tensor
     forces: Forces
     physics: StepResult
+    stuck: Tensor | None = None
+
+
+class RouteWarning(UserWarning):
+    """A given goal was not reachable and was moved to the nearest reachable point."""
 
 
 def expand_histories(
@@ -190,8 +201,26 @@ class CrowdSimulator:
         self._set_radii(agent_radius_px)
         self.goal_radius_px = self.config.goal_radius_m / mpp
         self.field = ObstacleField.from_scene(scene, self.device)
+        routes = self.config.routes
+        # Routes are planned for the widest disc: a gap it passes every disc passes.
+        self.routes = (
+            RoutePlanner(scene, float(self.radii_px.max()), routes, self.device)
+            if routes.mode == "geodesic"
+            else None
+        )
         # Goal line-of-sight clearance: the crowd's radius (a preference, not a constraint).
-        self.spawner = SpawnSampler(scene, self.device, clearance_px=self.crowd_radius_px)
+        self.spawner = SpawnSampler(
+            scene,
+            self.device,
+            clearance_px=self.crowd_radius_px,
+            reachable_px=None if self.routes is None else self.routes.grid.reachable_px,
+        )
+        stuck = self.config.stuck
+        self.stuck_detector = StuckDetector(
+            max(1, round(stuck.window_s / self.config.dt)), stuck.min_displacement_m / mpp
+        )
+        self._route_slot: Tensor | None = None
+        self.stuck_total = torch.zeros(self.n_envs, dtype=torch.int64, device=self.device)
         self.walls = (
             WallConstraint(scene.obstacle_mask, self.device)
             if self.config.walls == "solid"
@@ -319,6 +348,8 @@ class CrowdSimulator:
             )
             position = self.spawner.positions(b, n, separation, g)
         goal = self._given(goals_px, "goals_px")
+        if goal is not None and self.routes is not None:
+            goal = self._reachable_goals(goal)
         if goal is None:
             goal = self.spawner.goals(
                 position,
@@ -326,10 +357,14 @@ class CrowdSimulator:
                 spawn.candidates,
                 g,
             )
+        if self.routes is not None:
+            self._route_slot = self.routes.assign(goal)
         velocity, time_left = self._start_motion(
             position, goal, self._given(velocities_px, "velocities_px")
         )
         alive = torch.ones(b, n, dtype=torch.bool, device=self.device)
+        self.stuck_detector.reset(position)
+        self.stuck_total.zero_()
         self.state = CrowdState(position, velocity, goal, time_left, alive)
         self.step_count = 0
         self.last_forces = None
@@ -369,6 +404,31 @@ class CrowdSimulator:
             raise ValueError("histories_px contains NaN or infinite values")
         return h
 
+    def _reachable_goals(self, goal: Tensor) -> Tensor:
+        """Given goals, unreachable ones moved to the nearest reachable point (with a warning)."""
+        snapped = self.routes.snap(goal)
+        moved = (snapped != goal).any(-1)
+        if bool(moved.any()):
+            far = torch.linalg.vector_norm(snapped - goal, dim=-1).max() * self.metres_per_pixel
+            warnings.warn(
+                f"{int(moved.sum())} of the given goals_px lie outside the reachable part of "
+                f"scene {self.scene.name!r} (on or within a disc radius plus "
+                f"{self.config.routes.goal_margin_m} m of an obstacle or the border, or cut "
+                f"off); moved to the nearest reachable point (at most {float(far):.2f} m); "
+                "pass reachable goals (RoutePlanner.snap) or RouteConfig(mode='straight')",
+                RouteWarning,
+                stacklevel=3,
+            )
+        return snapped
+
+    def _route_length(self, position: Tensor, goal: Tensor, slot: Tensor | None) -> Tensor:
+        """Distance to the goal along the route (straight where there is none), px."""
+        straight = torch.linalg.vector_norm(goal - position, dim=-1)
+        if self.routes is None or slot is None:
+            return straight
+        geodesic = self.routes.remaining_px(position, slot)
+        return torch.where(torch.isfinite(geodesic), geodesic.clamp_min(straight), straight)
+
     def _given(self, value: Tensor | np.ndarray | None, name: str) -> Tensor | None:
         if value is None:
             return None
@@ -392,7 +452,7 @@ class CrowdSimulator:
         spawn, mpp, g = self.config.spawn, self.metres_per_pixel, self.generator
         shape = position.shape[:-1]
         to_goal = goal - position
-        distance = torch.linalg.vector_norm(to_goal, dim=-1)
+        distance = self._route_length(position, goal, self._route_slot)
         if velocity is not None:
             speed = torch.linalg.vector_norm(velocity, dim=-1).clamp_min(spawn.min_speed_mps / mpp)
         else:
@@ -400,6 +460,10 @@ class CrowdSimulator:
                 shape, generator=g, device=self.device
             )
             speed = speed.clamp_min(spawn.min_speed_mps) / mpp  # px/s
+            if self.routes is not None:  # set off along the route
+                ahead = speed * self.config.routes.horizon_s
+                aim, _, _ = self.routes.subgoals(position, goal, self._route_slot, ahead)
+                to_goal = aim - position
             heading = torch.atan2(to_goal[..., 1], to_goal[..., 0])
             heading = heading + spawn.heading_jitter_rad * (
                 2 * torch.rand(shape, generator=g, device=self.device) - 1
@@ -436,8 +500,9 @@ class CrowdSimulator:
         before = state
         if self.background_policy is not None:
             control, controlled, alpha = self._background(state, control, controlled, alpha)
+        steer = self._steering(state)
         result = step(
-            state,
+            steer,
             self.field,
             self.crowd_model,
             self.force_config,
@@ -445,7 +510,7 @@ class CrowdSimulator:
             controlled=controlled,
             alpha=alpha,
         )
-        new = result.state
+        new = result.state.replace(goal=state.goal, time_left=state.time_left - cfg.dt)
         if self.walls is not None:
             # Centres that stepped off the map go back onto its edge; two passes of the wall
             # projection (the edge counts as a wall) then settle discs in concave corners, and
@@ -487,6 +552,11 @@ class CrowdSimulator:
         else:
             terminated = torch.zeros_like(arrived)
             new = self._respawn_goals(new, arrived)
+        stuck = self.stuck_detector.update(new.position, new.alive & ~arrived)
+        self.stuck_total += stuck.sum(-1)
+        if cfg.stuck.replan == "goal":
+            replan = stuck & ~self._exposed(state, control, controlled)
+            new = self._respawn_goals(new, replan)
         self.state = new
         self.step_count += 1
         self.last_forces = result.forces
@@ -495,8 +565,42 @@ class CrowdSimulator:
             (self.n_envs,), self.step_count >= cfg.max_steps, dtype=torch.bool, device=self.device
         )
         return StepOutcome(
-            reward, arrived, terminated, truncated, colliding, contacts, result.forces, result
+            reward,
+            arrived,
+            terminated,
+            truncated,
+            colliding,
+            contacts,
+            result.forces,
+            result,
+            stuck,
         )
+
+    def _exposed(self, state: CrowdState, control: Tensor | None, controlled: Tensor | None):
+        """``[B, N]`` bool, agents driven by the caller's ``control`` (not replanned)."""
+        if control is None:
+            return torch.zeros_like(state.alive)
+        return state.alive if controlled is None else controlled & state.alive
+
+    def _steering(self, state: CrowdState) -> CrowdState:
+        """The state the forces see: with routes, each goal replaced by its sub-goal on the
+        route, ``RouteConfig.horizon_s`` ahead at the agent's desired speed (the geodesic
+        distance over the time left, capped), and the time left by the time to it."""
+        if self.routes is None or self._route_slot is None:
+            return state
+        dt = self.config.dt
+        remaining = self._route_length(state.position, state.goal, self._route_slot)
+        speed = remaining / state.time_left.clamp_min(dt)
+        cap = self.force_config.max_desired_speed
+        if cap is not None:
+            speed = speed.clamp_max(cap)
+        speed = speed.clamp_min(1e-3)
+        lookahead = speed * self.config.routes.horizon_s
+        subgoal, path, direct = self.routes.subgoals(
+            state.position, state.goal, self._route_slot, lookahead
+        )
+        time_left = torch.where(direct, state.time_left, path / speed)
+        return state.replace(goal=subgoal, time_left=time_left)
 
     def _background(
         self,
@@ -528,12 +632,13 @@ class CrowdSimulator:
                 alpha = extra if alpha is None else alpha + extra
         return control, controlled, alpha
 
-    def _respawn_goals(self, state: CrowdState, arrived: Tensor) -> CrowdState:
-        """on_goal="respawn": agents that arrived get a fresh goal and deadline."""
-        if not bool(arrived.any()):
+    def _respawn_goals(self, state: CrowdState, agents: Tensor) -> CrowdState:
+        """New goal and deadline for ``agents`` ``[B, N]`` bool (on_goal="respawn" arrivals,
+        stuck pedestrians replanning); their stuck window starts again."""
+        if not bool(agents.any()):
             return state
         spawn = self.config.spawn
-        env, agent = arrived.nonzero(as_tuple=True)  # only the arrivals draw new goals
+        env, agent = agents.nonzero(as_tuple=True)  # only these agents draw new goals
         here = state.position[env, agent]
         goal = self.spawner.goals(
             here,
@@ -541,11 +646,18 @@ class CrowdSimulator:
             spawn.candidates,
             self.generator,
         )
+        slot = None
+        if self.routes is not None:
+            slot = self.routes.assign(goal, keep=self._route_slot)
+            new_slot = self._route_slot.clone()
+            new_slot[env, agent] = slot
+            self._route_slot = new_slot
         speed_px = spawn.preferred_speed_mps / self.metres_per_pixel
-        time_left = spawn.deadline_slack * torch.linalg.vector_norm(goal - here, dim=-1) / speed_px
+        time_left = spawn.deadline_slack * self._route_length(here, goal, slot) / speed_px
         new_goal, new_time = state.goal.clone(), state.time_left.clone()
         new_goal[env, agent] = goal
         new_time[env, agent] = time_left.clamp_min(self.config.dt)
+        self.stuck_detector.restart(agents, state.position)
         return state.replace(goal=new_goal, time_left=new_time)
 
     # -- rendering -------------------------------------------------------------------------

@@ -50,15 +50,34 @@ class SpawnSampler:
     building would pin the agent against its wall.
     """
 
-    def __init__(self, scene: Scene, device: str | torch.device = "cpu", clearance_px: float = 0.0):
+    def __init__(
+        self,
+        scene: Scene,
+        device: str | torch.device = "cpu",
+        clearance_px: float = 0.0,
+        reachable_px: np.ndarray | None = None,
+    ):
+        """``reachable_px``: optional ``[H, W]`` bool, where starts and goals may lie (the
+        pedestrians' component with a disc radius of clearance, `nsp_env.routes`). Given, starts
+        and goals are drawn from the scene's regions within it, starts from all of it where the
+        spawn region cannot hold the crowd, and goals need no line of sight (routes lead round
+        obstacles)."""
         self.scene = scene
-        self.spawn_cells = _cells(scene.spawn_mask).to(device)
-        same = scene.goal_mask is scene.spawn_mask or np.array_equal(
-            scene.goal_mask, scene.spawn_mask
-        )
-        self.goal_cells = self.spawn_cells if same else _cells(scene.goal_mask).to(device)
+        spawn_mask, goal_mask = scene.spawn_mask, scene.goal_mask
+        self.anywhere_cells: Tensor | None = None
+        if reachable_px is not None:
+            reachable_px = np.asarray(reachable_px, dtype=bool)
+            spawn_mask = spawn_mask & reachable_px
+            goal_mask = goal_mask & reachable_px
+            spawn_mask = spawn_mask if spawn_mask.any() else reachable_px
+            goal_mask = goal_mask if goal_mask.any() else reachable_px
+            self.anywhere_cells = _cells(reachable_px).to(device)
+        self.spawn_cells = _cells(spawn_mask).to(device)
+        same = goal_mask is spawn_mask or np.array_equal(goal_mask, spawn_mask)
+        self.goal_cells = self.spawn_cells if same else _cells(goal_mask).to(device)
         self.width = scene.width
         self.diagonal_px = math.hypot(scene.width, scene.height)
+        self.sight = reachable_px is None
         blocked = _sight_blockers(scene, int(round(clearance_px)))
         self.blocked = torch.from_numpy(blocked.astype(bool)).reshape(-1).to(device)
 
@@ -103,7 +122,41 @@ class SpawnSampler:
                 pair_sep = sep
                 separation_px = float(sep.max())  # the largest pair threshold
         separation_px = float(separation_px)
-        position = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
+        regions = [self.spawn_cells]
+        if self.anywhere_cells is not None and len(self.anywhere_cells) > len(self.spawn_cells):
+            # Random sequential placement jams near 55 % cover; below about 4 cells per
+            # (separation)^2 per agent the region cannot hold the crowd: start anywhere reachable.
+            if len(self.spawn_cells) < 4 * n_agents * separation_px**2:
+                regions = [self.anywhere_cells]
+            else:
+                regions.append(self.anywhere_cells)
+        for cells in regions:
+            position = self._place(
+                cells, n_envs, n_agents, separation_px, pair_sep, generator, max_rounds
+            )
+            if position is not None:
+                return position
+        what = f"{separation_px:.1f} px" if pair_sep is None else "their separations"
+        where = "spawn region" if self.anywhere_cells is None else "reachable part"
+        raise SpawnError(
+            f"could not place {n_agents} agents {what} apart in the {where} "
+            f"of scene {self.scene.name!r} after {max_rounds} rounds; use fewer agents, "
+            "a smaller "
+            "SpawnConfig.separation_radii, or a scene with a larger spawn region"
+        )
+
+    def _place(
+        self,
+        cells: Tensor,
+        n_envs: int,
+        n_agents: int,
+        separation_px: float,
+        pair_sep: Tensor | None,
+        generator: torch.Generator,
+        max_rounds: int,
+    ) -> Tensor | None:
+        """Positions drawn from ``cells`` and redrawn until spread apart; None if they never are."""
+        position = self._draw(cells, (n_envs, n_agents), generator)
         alive = torch.ones(n_envs, n_agents, dtype=torch.bool, device=position.device)
         still = torch.zeros_like(position)
         for _ in range(max_rounds):
@@ -117,15 +170,9 @@ class SpawnSampler:
             redo[pairs.env[later], pairs.agent[later]] = True
             if not bool(redo.any()):
                 return position
-            fresh = self._draw(self.spawn_cells, (n_envs, n_agents), generator)
+            fresh = self._draw(cells, (n_envs, n_agents), generator)
             position = torch.where(redo.unsqueeze(-1), fresh, position)
-        what = f"{separation_px:.1f} px" if pair_sep is None else "their separations"
-        raise SpawnError(
-            f"could not place {n_agents} agents {what} apart in the spawn "
-            f"region of scene {self.scene.name!r} after {max_rounds} rounds; use fewer agents, "
-            "a smaller "
-            "SpawnConfig.separation_radii, or a scene with a larger spawn region"
-        )
+        return None
 
     def goals(
         self,
@@ -139,7 +186,10 @@ class SpawnSampler:
         lead = start.shape[:-1]
         draws = self._draw(self.goal_cells, (*lead, candidates), generator)
         distance = torch.linalg.vector_norm(draws - start.unsqueeze(-2), dim=-1)
-        visible = self.line_of_sight(start.unsqueeze(-2).expand_as(draws), draws)
+        if self.sight:
+            visible = self.line_of_sight(start.unsqueeze(-2).expand_as(draws), draws)
+        else:
+            visible = torch.ones_like(distance, dtype=torch.bool)
         # Score: 2 = visible and far enough (take the first such draw, keeping goals varied),
         # 1 = visible (take the farthest), 0 = neither (take the farthest).
         score = visible.to(distance.dtype) * (1 + (distance >= min_distance_px).to(distance.dtype))
