@@ -68,6 +68,7 @@ class RoutePlanner:
         )
         self.region_px = max(cell_px, round(self.config.goal_region_m / mpp))
         self._nearest = torch.from_numpy(self.grid.nearest).to(self.device)
+        self._reachable = torch.from_numpy(self.grid.reachable.reshape(-1)).to(self.device)
         self._dist = torch.empty(0, self.grid.n_cells, device=self.device)
         self._next = torch.empty(0, self.grid.n_cells, dtype=torch.int64, device=self.device)
         self._slots: collections.OrderedDict[int, int] = collections.OrderedDict()
@@ -186,6 +187,18 @@ class RoutePlanner:
         """Bytes held by the field pool."""
         return self._dist.nbytes + self._next.nbytes
 
+    def _centre(self, cell: Tensor) -> Tensor:
+        """``[..., 2]`` pixel centres of flat cell indices."""
+        cols = self.grid.shape[1]
+        row = torch.div(cell, cols, rounding_mode="floor")
+        return (torch.stack([cell % cols, row], -1).to(torch.float32) + 0.5) * self.grid.cell_px
+
+    def _in_sight(self, start: Tensor, end: Tensor, samples: int = 24) -> Tensor:
+        """``[...]`` bool: the segment start -> end (px) crosses reachable cells only."""
+        t = torch.linspace(0.0, 1.0, samples, device=start.device)
+        points = start.unsqueeze(-2) + (end - start).unsqueeze(-2) * t[:, None]
+        return self._reachable[self._cell(points)].all(-1)
+
     # -- lookups -----------------------------------------------------------------------------
     def remaining_px(self, position: Tensor, slot: Tensor) -> Tensor:
         """``[...]`` geodesic (cost-weighted) distance from ``position`` to the slot's source,
@@ -209,15 +222,20 @@ class RoutePlanner:
         """
         cols, c = self.grid.shape[1], self.grid.cell_px
         cell = self._nearest[self._cell(position)]
+        origin = self._centre(cell)
         remaining = self._dist[slot, cell]
         direct = ~torch.isfinite(remaining) | (remaining <= lookahead_px + self.region_px)
         travelled = torch.zeros_like(lookahead_px)
         max_hops = int(math.ceil(float(lookahead_px.max()) / c)) + 1 if lookahead_px.numel() else 0
+        going = ~direct
         for _ in range(max_hops):
-            going = ~direct & (travelled < lookahead_px)
+            going = going & (travelled < lookahead_px)
             if not bool(going.any()):
                 break
             nxt = self._next[slot, cell]
+            # Walk on while the next route cell is in straight sight (string pulling): a
+            # sub-goal round a corner would pull the pedestrian into the wall.
+            going = going & (nxt != cell) & self._in_sight(origin, self._centre(nxt))
             dr = torch.div(nxt, cols, rounding_mode="floor") - torch.div(
                 cell, cols, rounding_mode="floor"
             )
@@ -225,9 +243,7 @@ class RoutePlanner:
             hop = c * torch.sqrt((dr * dr + dc * dc).to(travelled.dtype))
             cell = torch.where(going, nxt, cell)
             travelled = travelled + torch.where(going, hop, 0.0)
-        row = torch.div(cell, cols, rounding_mode="floor")
-        point = (torch.stack([cell % cols, row], -1).to(position.dtype) + 0.5) * c
-        subgoal = torch.where(direct.unsqueeze(-1), goal, point)
+        subgoal = torch.where(direct.unsqueeze(-1), goal, self._centre(cell).to(position.dtype))
         chord = torch.linalg.vector_norm(subgoal - position, dim=-1)
         path = torch.where(direct, chord, travelled.clamp_min(chord))
         return subgoal, path, direct
