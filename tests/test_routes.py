@@ -55,20 +55,19 @@ def test_subgoal_lies_on_the_route_at_the_lookahead():
     # The route heads down towards the gap, not through the wall to the right.
     assert float(sub[0, 1]) > 150.0
     assert float(sub[0, 0]) < 200.0
-    assert bool(planner._in_sight(start, sub))
+    assert bool(planner._in_sight(start, sub, 64))
     # Within the look-ahead of the goal the sub-goal is the goal itself.
     near = torch.tensor([[290.0, 120.0]])
     sub, _, direct = planner.subgoals(near, goal, slot, torch.tensor([120.0]))
     assert bool(direct) and torch.equal(sub, goal)
 
 
-def test_open_ground_subgoal_is_on_the_straight_line():
+def test_a_goal_in_plain_sight_is_walked_at_straight():
     labels = np.full((300, 600), FLOOR, dtype=np.uint8)
     planner = RoutePlanner(_scene(labels), 7.5, RouteConfig(cell_m=0.2))
-    start, goal = torch.tensor([[50.0, 150.0]]), torch.tensor([[550.0, 150.0]])
-    sub, path, _ = planner.subgoals(start, goal, planner.assign(goal), torch.tensor([200.0]))
-    assert abs(float(sub[0, 1]) - 150.0) <= 5.0
-    assert 245.0 <= float(sub[0, 0]) <= 265.0
+    start, goal = torch.tensor([[50.0, 150.0]]), torch.tensor([[550.0, 153.0]])
+    sub, path, direct = planner.subgoals(start, goal, planner.assign(goal), torch.tensor([200.0]))
+    assert bool(direct) and torch.equal(sub, goal)  # no grid quantisation of the heading
 
 
 def test_lawn_is_dearer_than_the_walkway():

@@ -193,7 +193,11 @@ class RoutePlanner:
         row = torch.div(cell, cols, rounding_mode="floor")
         return (torch.stack([cell % cols, row], -1).to(torch.float32) + 0.5) * self.grid.cell_px
 
-    def _in_sight(self, start: Tensor, end: Tensor, samples: int = 24) -> Tensor:
+    def _samples(self, length_px: float) -> int:
+        """Points along a segment of ``length_px`` so that none skips a cell."""
+        return max(2, math.ceil(2 * length_px / self.grid.cell_px) + 1)
+
+    def _in_sight(self, start: Tensor, end: Tensor, samples: int) -> Tensor:
         """``[...]`` bool: the segment start -> end (px) crosses reachable cells only."""
         t = torch.linspace(0.0, 1.0, samples, device=start.device)
         points = start.unsqueeze(-2) + (end - start).unsqueeze(-2) * t[:, None]
@@ -221,10 +225,18 @@ class RoutePlanner:
             or no route found).
         """
         cols, c = self.grid.shape[1], self.grid.cell_px
-        cell = self._nearest[self._cell(position)]
+        own = self._cell(position)
+        cell = start = self._nearest[own]
         origin = self._centre(cell)
         remaining = self._dist[slot, cell]
         direct = ~torch.isfinite(remaining) | (remaining <= lookahead_px + self.region_px)
+        # A goal in plain sight whose route is no dearer than the straight line (8-connected
+        # distances run up to 8 % long): walk straight at it, as the paper does.
+        straight = torch.linalg.vector_norm(goal - position, dim=-1)
+        cheap = remaining <= 1.1 * straight + 2 * c
+        diagonal = math.hypot(self.scene.width, self.scene.height)
+        direct = direct | (cheap & self._in_sight(origin, goal, self._samples(diagonal)))
+        ahead_samples = self._samples(float(lookahead_px.max()) if lookahead_px.numel() else 0.0)
         travelled = torch.zeros_like(lookahead_px)
         max_hops = int(math.ceil(float(lookahead_px.max()) / c)) + 1 if lookahead_px.numel() else 0
         going = ~direct
@@ -235,7 +247,7 @@ class RoutePlanner:
             nxt = self._next[slot, cell]
             # Walk on while the next route cell is in straight sight (string pulling): a
             # sub-goal round a corner would pull the pedestrian into the wall.
-            going = going & (nxt != cell) & self._in_sight(origin, self._centre(nxt))
+            going = going & (nxt != cell) & self._in_sight(origin, self._centre(nxt), ahead_samples)
             dr = torch.div(nxt, cols, rounding_mode="floor") - torch.div(
                 cell, cols, rounding_mode="floor"
             )
@@ -243,7 +255,13 @@ class RoutePlanner:
             hop = c * torch.sqrt((dr * dr + dc * dc).to(travelled.dtype))
             cell = torch.where(going, nxt, cell)
             travelled = travelled + torch.where(going, hop, 0.0)
-        subgoal = torch.where(direct.unsqueeze(-1), goal, self._centre(cell).to(position.dtype))
+        # The route shifted by the agent's offset in its cell: two agents in one cell keep
+        # their lateral offset instead of heading for one point.
+        offset = torch.where(
+            (own == start).unsqueeze(-1), position - origin.to(position.dtype), 0.0
+        )
+        point = self._centre(cell).to(position.dtype) + offset
+        subgoal = torch.where(direct.unsqueeze(-1), goal, point)
         chord = torch.linalg.vector_norm(subgoal - position, dim=-1)
         path = torch.where(direct, chord, travelled.clamp_min(chord))
         return subgoal, path, direct
