@@ -26,6 +26,7 @@ class Rollout:
         pair_counts: ``[B]`` distinct colliding pairs over the whole run (pymunk ledger).
         dt: time step, s.
         frames: rendered RGB frames of environment 0 (empty unless asked for).
+        stuck_events: ``[B]`` stuck-pedestrian detections over the run (`nsp_env.routes`).
     """
 
     positions: Tensor
@@ -34,6 +35,7 @@ class Rollout:
     pair_counts: Tensor
     dt: float
     frames: list[np.ndarray]
+    stuck_events: Tensor | None = None
 
     @property
     def n_agents(self) -> int:
@@ -107,4 +109,5 @@ def run_rollout(
         pair_counts=sim.ledger.pair_counts.clone(),
         dt=sim.config.dt,
         frames=frames,
+        stuck_events=sim.stuck_total.clone(),
     )

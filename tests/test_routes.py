@@ -228,3 +228,22 @@ def test_small_border_band_still_holds_a_hundred(data_root, name):
     assert bool(sim.routes.is_reachable(state.goal).all())
     d = torch.cdist(state.position[0], state.position[0]) + 1e9 * torch.eye(100)
     assert float(d.min()) >= 2 * sim.radius_px - 1e-3
+
+
+def test_every_reachable_start_gets_a_sub_goal_ahead():
+    """No route stalls: wherever a pedestrian stands in the reachable part of plaza, its
+    sub-goal towards a far goal is at least one cell away (or the goal itself)."""
+    from nsp_env.scenes import load_scene
+
+    scene = load_scene("plaza")
+    planner = RoutePlanner(scene, 7.5)
+    g = torch.Generator().manual_seed(0)
+    cells = torch.from_numpy(np.flatnonzero(planner.grid.reachable_px))
+    pick = cells[torch.randint(len(cells), (2000,), generator=g)]
+    start = torch.stack([pick % scene.width, pick // scene.width], -1).float() + 0.5
+    goal = planner.snap(torch.tensor([[1450.0, 50.0]])).expand(2000, 2)
+    sub, path, direct = planner.subgoals(
+        start, goal, planner.assign(goal), torch.full((2000,), 150.0)
+    )
+    step = torch.linalg.vector_norm(sub - start, dim=-1)
+    assert bool((direct | (step >= 0.9 * planner.grid.cell_px)).all())

@@ -47,6 +47,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "scene's goal sampler (4.8 s ahead), then new goals as in the random crowd; --agents "
         "is then the number of pedestrians found",
     )
+    p.add_argument(
+        "--routes",
+        choices=["geodesic", "straight"],
+        default="geodesic",
+        help="geodesic (default): NSP goals are sub-goals on routes round obstacles, starts and "
+        "goals reachable, stuck pedestrians replanned; straight: the paper's straight-line goals",
+    )
     p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
     p.add_argument("--out", type=Path, default=Path("nsp_env_demo"), help="output folder")
     p.add_argument("--no-video", action="store_true", help="skip rendering the video")
@@ -67,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from nsp_env.env import CrowdConfig, CrowdSimulator
     from nsp_env.render.record import record_rollout
     from nsp_env.rollout import run_rollout
+    from nsp_env.routes import RouteConfig
     from nsp_env.scenes import load_scene
 
     scene = load_scene(args.scene, root=args.data)
@@ -80,11 +88,16 @@ def run(args: argparse.Namespace) -> int:
         contact_mode=args.contact_mode,
         # A sampled goal is 4.8 s ahead (the sampler's horizon): walk on to new ones after it.
         on_goal="respawn" if snapshot is not None else "leave",
+        routes=RouteConfig(mode=args.routes),
     )
     if args.model is None:
         args.model = default_crowd_model()
     crowd_model, force_config = make_crowd_model(args.model, scene, config)
     sim = CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
+    if sim.routes is not None and "goals_px" in reset_options:
+        # The goal sampler's outputs can fall in a building: move them to the nearest
+        # reachable cell (a disc radius plus a margin from obstacles).
+        reset_options["goals_px"] = sim.routes.snap(reset_options["goals_px"])
 
     start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -119,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
         "colliding_pairs_episode": int(rollout.pair_counts[0]),
         "goal_success": float(rollout.goal_success()[0]),
         "mean_time_to_goal_s": float(rollout.time_to_goal()[0]),
+        "routes": config.routes.mode,
+        "stuck_events": int(rollout.stuck_events[0]),
         "wall_time_s": round(wall, 2),
     }
     if snapshot is not None:
@@ -142,6 +157,11 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"goal success: {100 * summary['goal_success']:.1f} %, "
         f"mean time to goal {summary['mean_time_to_goal_s']:.1f} s"
+    )
+    print(
+        f"stuck pedestrians (moved < {config.stuck.min_displacement_m} m in "
+        f"{config.stuck.window_s:g} s, replanned): {summary['stuck_events']} times; "
+        f"routes: {config.routes.mode}"
     )
     if "video" in summary:
         print(f"video: {summary['video']}")

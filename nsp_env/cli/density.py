@@ -50,6 +50,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--crowd", default=None, help="crowd model of the open-loop runs (default nsp)")
     p.add_argument("--seeds", type=positive_int, default=3, help="seeds per cell")
+    p.add_argument(
+        "--routes",
+        nargs="+",
+        choices=["straight", "geodesic"],
+        default=["straight"],
+        help="goals of the closed-loop crowd: straight (the paper's, default) and/or geodesic "
+        "(sub-goals on routes round obstacles, reachable goals, stuck pedestrians replanned); "
+        "both give one table row per mode",
+    )
     p.add_argument("--out", type=Path, default=Path("runs/density"), help="output folder")
     p.add_argument("--data", type=Path, default=None, help="dataset root (default: NSP_DATA)")
     add_grid_arguments(p)
@@ -60,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``nsp-env density``; returns the exit code."""
     from nsp_env.crowd_models import default_crowd_model
     from nsp_env.experiments.density import (
+        DensityProtocol,
         density_csv,
         format_density_table,
         run_density,
@@ -75,19 +85,22 @@ def run(args: argparse.Namespace) -> int:
             "eth_ucy/zara2": args.agents or [32],
         }
     models = args.model or [default_crowd_model()]
-    results = run_density(
-        scenes,
-        models,
-        list(range(args.seeds)),
-        data_root=None if args.data is None else str(args.data),
-        progress=not args.no_progress,
-        open_loop=args.open_loop,
-        crowd=args.crowd or default_crowd_model(),
-        out=args.out,
-        workers=args.workers,
-        use_ray=args.ray or args.ray_address is not None,
-        ray_address=args.ray_address,
-    )
+    results = []
+    for k, routes in enumerate(dict.fromkeys(args.routes)):
+        results += run_density(
+            scenes,
+            models,
+            list(range(args.seeds)),
+            protocol=DensityProtocol(routes=routes),
+            data_root=None if args.data is None else str(args.data),
+            progress=not args.no_progress,
+            open_loop=args.open_loop if k == 0 else [],  # open loop: once, on its own crowd
+            crowd=args.crowd or default_crowd_model(),
+            out=args.out,
+            workers=args.workers,
+            use_ray=args.ray or args.ray_address is not None,
+            ray_address=args.ray_address,
+        )
     rows = summarise(results)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "cells.json").write_text(json.dumps(results, indent=2))

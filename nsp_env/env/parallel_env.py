@@ -353,6 +353,7 @@ class CrowdEnv(ParallelEnv):
         terminated = outcome.terminated[0].numpy()
         colliding = outcome.colliding[0].numpy()
         arrived = outcome.arrived[0].numpy()
+        stuck = outcome.stuck[0].numpy()
         truncated = bool(outcome.truncated[0])
         f_goal = (outcome.forces.goal[0] * mpp).numpy()
         f_col = (outcome.forces.pedestrian[0] * mpp).numpy()
@@ -367,6 +368,7 @@ class CrowdEnv(ParallelEnv):
                 "forces": {"goal": f_goal[i], "pedestrian": f_col[i], "environment": f_env[i]},
                 "colliding": bool(colliding[i]),
                 "arrived": bool(arrived[i]),
+                "stuck": bool(stuck[i]),
                 "action_clipped": bool(clipped[i]),
                 "speed_limited": bool(limited[i]),
             }

@@ -202,6 +202,7 @@ def closed_loop_metrics(
         "goal_success": float(rollout.goal_success()[0]),
         "time_to_goal_s": float(rollout.time_to_goal()[0]),
         "path_ratio": float(np.mean(ratios)) if ratios else None,
+        "stuck_events": int(sim.stuck_total.sum()),
     }
     out.update(speed_summary(_speeds(pos, present, dt, mpp), dataset_speeds(scene_name, data_root)))
     return out
@@ -426,6 +427,7 @@ COLUMNS = (
     ("success %", "goal_success", "{:.1%}"),
     ("time to goal s", "time_to_goal_s", "{:.1f}"),
     ("path / line", "path_ratio", "{:.3f}"),
+    ("stuck", "stuck_events", "{:.1f}"),
     ("speed mean m/s", "speed_mean", "{:.2f}"),
     ("speed std", "speed_std", "{:.2f}"),
     ("speed p10/p50/p90", None, None),
@@ -441,6 +443,7 @@ NUMERIC = (
     "goal_success",
     "time_to_goal_s",
     "path_ratio",
+    "stuck_events",
     "speed_mean",
     "speed_std",
     "speed_p10",

@@ -48,6 +48,7 @@ from nsp_env.env.simulator import CrowdSimulator
 from nsp_env.experiments.drivers import build_driver, is_force_model, open_loop_predict
 from nsp_env.metrics import collision_rate, window_collision_pairs
 from nsp_env.physics.contacts import ContactLedger
+from nsp_env.routes.config import RouteConfig, StuckConfig
 from nsp_env.scenes import Scene, boundary_band, load_scene
 
 #: Paper numbers, NSP, collision rate % per interval (1), (2), (3), avg (spec 9.4).
@@ -76,6 +77,9 @@ class DensityProtocol:
         small_disc_scale: the rates are also scored with discs of this fraction of the agent
             radius r (0.5: the 7.5 px discs the supplement draws for SDD, against r = 15 px in
             its main text, spec 7 #24); 0 skips this second score.
+        routes: "straight", the paper's straight-line goals and sampling (with stuck
+            pedestrians counted, not replanned), or "geodesic": sub-goals on geodesic routes,
+            reachable starts and goals, stuck pedestrians replanned (`nsp_env.routes`).
     """
 
     duration_s: float = 30.0
@@ -84,6 +88,13 @@ class DensityProtocol:
     scored_frames: int = 12
     band_m: float = 4.0
     small_disc_scale: float = 0.5
+    routes: str = "straight"
+
+    def __post_init__(self) -> None:
+        if self.routes not in ("straight", "geodesic"):
+            raise ValueError(
+                f"DensityProtocol.routes must be 'straight' or 'geodesic', got {self.routes!r}"
+            )
 
 
 @functools.lru_cache(maxsize=8)
@@ -106,7 +117,13 @@ def _density_simulator(
     scene_name: str, n_agents: int, model: str, protocol: DensityProtocol, data_root: str | None
 ) -> CrowdSimulator:
     scene = density_scene_by_name(scene_name, protocol.band_m, data_root)
-    config = CrowdConfig(n_agents=n_agents, max_steps=10**6, walls="solid")
+    config = CrowdConfig(
+        n_agents=n_agents,
+        max_steps=10**6,
+        walls="solid",
+        routes=RouteConfig(mode=protocol.routes),
+        stuck=StuckConfig(replan="goal" if protocol.routes == "geodesic" else "none"),
+    )
     if is_force_model(model):  # the crowd-model path, exactly as before
         crowd_model, force_config = make_crowd_model(model, scene, config)
         return CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
@@ -167,7 +184,9 @@ def run_density_cell(
         "agents": n_agents,
         "model": model,
         "mode": "closed",
+        "routes": protocol.routes,
         "seed": seed,
+        "stuck_events": int(sim.stuck_total.sum()),
         "rates_percent": rates,
         "avg_percent": float(np.mean(rates)),
         "colliding_pairs": [int(ledger.pair_counts[0]) for ledger in ledgers],
@@ -421,9 +440,9 @@ def summarise(results: list[dict]) -> list[dict]:
     groups: dict[tuple, list[dict]] = {}
     for r in results:
         key = (r["scene"], r["agents"], r["model"], r.get("mode", "closed"))
-        groups.setdefault(key, []).append(r)
+        groups.setdefault((*key, r.get("routes", "straight")), []).append(r)
     rows = []
-    for (scene, n, model, mode), rs in groups.items():
+    for (scene, n, model, mode, routes), rs in groups.items():
         rates = np.array([r["rates_percent"] + [r["avg_percent"]] for r in rs])
         row = {
             "scene": scene,
@@ -431,6 +450,7 @@ def summarise(results: list[dict]) -> list[dict]:
             "model": model,
             "mode": mode,
             "crowd": rs[0].get("crowd") if mode == "open" else None,
+            "routes": routes,
             "seeds": len(rs),
             "mean_percent": rates.mean(0).tolist(),
             "std_percent": rates.std(0).tolist(),
@@ -441,6 +461,8 @@ def summarise(results: list[dict]) -> list[dict]:
             pairs = np.concatenate([pairs, pairs.mean(1, keepdims=True)], 1)  # + the average
             row["mean_colliding_pairs"] = pairs.mean(0).tolist()
             row["std_colliding_pairs"] = pairs.std(0).tolist()
+        if all("stuck_events" in r for r in rs):
+            row["mean_stuck_events"] = float(np.mean([r["stuck_events"] for r in rs]))
         if all("small_disc" in r for r in rs):
             small = np.array(
                 [r["small_disc"]["rates_percent"] + [r["small_disc"]["avg_percent"]] for r in rs]
@@ -457,7 +479,8 @@ def summarise(results: list[dict]) -> list[dict]:
 
 def _mode_label(row: dict) -> str:
     mode = row.get("mode", "closed")
-    return f"open ({row['crowd']} crowd)" if mode == "open" and row.get("crowd") else mode
+    label = f"open ({row['crowd']} crowd)" if mode == "open" and row.get("crowd") else mode
+    return label + (", routes" if row.get("routes") == "geodesic" else "")
 
 
 def format_density_table(rows: list[dict]) -> str:
@@ -504,11 +527,12 @@ def density_csv(rows: list[dict]) -> str:
     keys += [f"colliding_pairs_{k}" for k in names]
     keys += ["small_disc_radius_px", "small_disc_rate_avg_percent", "small_disc_rate_avg_std"]
     keys += [f"paper_nsp_{k}_percent" for k in PAPER_COLUMNS]
+    keys += ["routes", "mean_stuck_events"]
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
     writer.writeheader()
     for r in rows:
-        line = {k: r.get(k) for k in keys[:6]}
+        line = {k: r.get(k) for k in (*keys[:6], *keys[-2:])}
         for name, mean, std in zip(names, r["mean_percent"], r["std_percent"], strict=True):
             line[f"rate_{name}_percent"], line[f"rate_{name}_std"] = mean, std
         if r.get("mean_colliding_pairs"):

@@ -247,7 +247,9 @@ class RoutePlanner:
             nxt = self._next[slot, cell]
             # Walk on while the next route cell is in straight sight (string pulling): a
             # sub-goal round a corner would pull the pedestrian into the wall.
-            going = going & (nxt != cell) & self._in_sight(origin, self._centre(nxt), ahead_samples)
+            # The first hop is always taken (a diagonal squeeze is not in sight of itself).
+            sight = self._in_sight(origin, self._centre(nxt), ahead_samples) | (travelled == 0)
+            going = going & (nxt != cell) & sight
             dr = torch.div(nxt, cols, rounding_mode="floor") - torch.div(
                 cell, cols, rounding_mode="floor"
             )
