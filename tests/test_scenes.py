@@ -305,7 +305,8 @@ def test_custom_scene_background_and_colour_png(tmp_path: Path) -> None:
     _write_map(tmp_path / "bg.png", bg)
     scene = load_custom_scene(_custom(tmp_path, background="bg.png", agent_radius_m=_DROP))
     assert scene.background is not None and scene.background[0, 0].tolist() == [200, 0, 0]
-    assert scene.agent_radius_px == 15.0  # the SDD default for the default "sdd" set
+    # The metric default for the "sdd" set: 0.3 m at the map's scale, not 15 px at any scale.
+    assert scene.agent_radius_px == pytest.approx(0.3 / scene.metres_per_pixel)
 
 
 def _expect_error(path: Path, *fragments: str) -> None:

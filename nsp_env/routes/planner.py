@@ -235,28 +235,44 @@ class RoutePlanner:
         straight = torch.linalg.vector_norm(goal - position, dim=-1)
         cheap = remaining <= 1.1 * straight + 2 * c
         diagonal = math.hypot(self.scene.width, self.scene.height)
-        direct = direct | (cheap & self._in_sight(origin, goal, self._samples(diagonal)))
+        ask = cheap & ~direct  # the long sight test only where it can change the answer
+        if bool(ask.any()):
+            seen = self._in_sight(origin[ask], goal[ask], self._samples(diagonal))
+            direct = direct.clone()
+            direct[ask] = seen
         ahead_samples = self._samples(float(lookahead_px.max()) if lookahead_px.numel() else 0.0)
-        travelled = torch.zeros_like(lookahead_px)
         max_hops = int(math.ceil(float(lookahead_px.max()) / c)) + 1 if lookahead_px.numel() else 0
-        going = ~direct
+        # Follow the descent pointers max_hops times (gathers only), then keep, per agent, the
+        # longest prefix of the route that stays within the look-ahead and in straight sight of
+        # the agent's cell (string pulling: a sub-goal round a corner would pull the pedestrian
+        # into the wall). The first hop is always taken (a diagonal squeeze is not in sight of
+        # itself).
+        path_cells, arcs = [cell], [torch.zeros_like(lookahead_px)]
+        current = cell
         for _ in range(max_hops):
-            going = going & (travelled < lookahead_px)
-            if not bool(going.any()):
-                break
-            nxt = self._next[slot, cell]
-            # Walk on while the next route cell is in straight sight (string pulling): a
-            # sub-goal round a corner would pull the pedestrian into the wall.
-            # The first hop is always taken (a diagonal squeeze is not in sight of itself).
-            sight = self._in_sight(origin, self._centre(nxt), ahead_samples) | (travelled == 0)
-            going = going & (nxt != cell) & sight
+            nxt = self._next[slot, current]
             dr = torch.div(nxt, cols, rounding_mode="floor") - torch.div(
-                cell, cols, rounding_mode="floor"
+                current, cols, rounding_mode="floor"
             )
-            dc = nxt % cols - cell % cols
-            hop = c * torch.sqrt((dr * dr + dc * dc).to(travelled.dtype))
-            cell = torch.where(going, nxt, cell)
-            travelled = travelled + torch.where(going, hop, 0.0)
+            dc = nxt % cols - current % cols
+            hop = c * torch.sqrt((dr * dr + dc * dc).to(lookahead_px.dtype))
+            path_cells.append(nxt)
+            arcs.append(arcs[-1] + hop)
+            current = nxt
+        cells_k, arc_k = torch.stack(path_cells), torch.stack(arcs)  # [H + 1, ...]
+        moved = torch.ones_like(cells_k, dtype=torch.bool)
+        moved[1:] = cells_k[1:] != cells_k[:-1]
+        started = torch.ones_like(moved)
+        started[1:] = arc_k[:-1] < lookahead_px  # the previous point was short of the look-ahead
+        sight = self._in_sight(
+            origin.expand(len(cells_k), *origin.shape), self._centre(cells_k), ahead_samples
+        )
+        sight[:2] = True
+        allowed = (moved & started & sight & ~direct).to(torch.int64).cumprod(0).bool()
+        allowed[0] = True
+        last = allowed.to(torch.int64).sum(0) - 1  # index of the last allowed point
+        cell = cells_k.gather(0, last.unsqueeze(0)).squeeze(0)
+        travelled = arc_k.gather(0, last.unsqueeze(0)).squeeze(0)
         # The route shifted by the agent's offset in its cell: two agents in one cell keep
         # their lateral offset instead of heading for one point.
         offset = torch.where(

@@ -46,8 +46,11 @@ DEFAULT_COLOURS: dict[Terrain, tuple[int, int, int]] = {
 HYPERPARAMETER_SETS: tuple[str, ...] = ("sdd", "eth", "hotel", "univ", "zara1", "zara2")
 #: Width of the "boundary" spawn/goal band when the file gives no boundary_width_px, metres.
 DEFAULT_BOUNDARY_M = 2.4
-#: Default agent radius: the paper's 15 px for SDD-trained parameters, else 0.2 m.
-DEFAULT_AGENT_RADIUS_SDD_PX = 15.0
+#: Default agent radius, metres at the map's scale: 0.3 m (a body's half-width, as on the
+#: built-in scenes) for SDD-trained parameters, the paper's 0.2 m for the ETH/UCY sets. (The
+#: paper's 15 px SDD radius is a pixel size, 0.6 m on a 0.04 m/px map, 0.75 m at 0.05 m/px: too
+#: wide for a user's map, where a goal by the border could not be reached.)
+DEFAULT_AGENT_RADIUS_SDD_M = 0.3
 DEFAULT_AGENT_RADIUS_M = 0.2
 
 _REQUIRED_KEYS = ("map", "metres_per_pixel", "labels")
@@ -280,7 +283,7 @@ def load_custom_scene(path: str | os.PathLike) -> Scene:
     elif "agent_radius_m" in data:
         radius_px = _positive(data, "agent_radius_m", err) / mpp
     elif hyper == "sdd":
-        radius_px = DEFAULT_AGENT_RADIUS_SDD_PX
+        radius_px = DEFAULT_AGENT_RADIUS_SDD_M / mpp
     else:
         radius_px = DEFAULT_AGENT_RADIUS_M / mpp
 
