@@ -247,3 +247,42 @@ def test_every_reachable_start_gets_a_sub_goal_ahead():
     )
     step = torch.linalg.vector_norm(sub - start, dim=-1)
     assert bool((direct | (step >= 0.9 * planner.grid.cell_px)).all())
+
+
+@pytest.mark.parametrize(
+    "make, fragment",
+    [
+        (lambda: RouteConfig(mode="astar"), "mode must be"),
+        (lambda: RouteConfig(weak_cost=0.5), "weak_cost must be at least 1"),
+        (lambda: RouteConfig(cell_m=0.0), "cell_m must be a positive"),
+        (lambda: StuckConfig(window_s=-1.0), "window_s must be a positive"),
+        (lambda: StuckConfig(replan="teleport"), "replan must be"),
+    ],
+)
+def test_bad_route_settings_name_the_setting(make, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        make()
+
+
+def test_density_protocol_routes_switch():
+    from nsp_env.experiments.density import DensityProtocol, density_cells, summarise
+
+    with pytest.raises(ValueError, match="DensityProtocol.routes"):
+        DensityProtocol(routes="curvy")
+    cells = density_cells({"plaza": [10]}, ["sf25"], [0], DensityProtocol(routes="geodesic"))
+    assert cells[0]["protocol"]["routes"] == "geodesic"
+    base = {"scene": "plaza", "agents": 10, "model": "sf25", "mode": "closed", "seed": 0}
+    rows = summarise(
+        [
+            {**base, "routes": "straight", "rates_percent": [1.0], "avg_percent": 1.0},
+            {
+                **base,
+                "routes": "geodesic",
+                "rates_percent": [0.0],
+                "avg_percent": 0.0,
+                "stuck_events": 2,
+            },
+        ]
+    )
+    assert [r["routes"] for r in rows] == ["straight", "geodesic"]
+    assert rows[1]["mean_stuck_events"] == 2.0
