@@ -156,7 +156,9 @@ def test_a_pedestrian_behind_a_wall_arrives_with_routes_and_is_stuck_without():
     assert int(sim.stuck_total.sum()) == 0
     arrived_at, sim = _walk(scene, "straight", 60)
     assert arrived_at == -1
-    assert int(sim.stuck_total.sum()) > 0
+    # Pinned from about step 10 on, not replanned: one onset, however long it stays stuck.
+    assert int(sim.stuck_total.sum()) == 1
+    assert bool(sim.stuck_detector.update(sim.state.position, sim.state.alive).all())
 
 
 def test_stuck_detector_flags_exactly_after_the_window():
@@ -217,6 +219,7 @@ def test_straight_mode_samples_as_before():
     assert sim.routes is None and sim.spawner.sight and sim.spawner.anywhere_cells is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["sdd/deathCircle_0", "sdd/hyang_3"])
 def test_small_border_band_still_holds_a_hundred(data_root, name):
     from nsp_env.scenes import load_scene

@@ -220,6 +220,7 @@ class CrowdSimulator:
             max(1, round(stuck.window_s / self.config.dt)), stuck.min_displacement_m / mpp
         )
         self._route_slot: Tensor | None = None
+        #: ``[B]`` stuck-pedestrian onsets (an agent flagged after a step it was not) since reset.
         self.stuck_total = torch.zeros(self.n_envs, dtype=torch.int64, device=self.device)
         self.walls = (
             WallConstraint(scene.obstacle_mask, self.device)
@@ -365,6 +366,7 @@ class CrowdSimulator:
         alive = torch.ones(b, n, dtype=torch.bool, device=self.device)
         self.stuck_detector.reset(position)
         self.stuck_total.zero_()
+        self._stuck_before = torch.zeros_like(alive)
         self.state = CrowdState(position, velocity, goal, time_left, alive)
         self.step_count = 0
         self.last_forces = None
@@ -553,7 +555,9 @@ class CrowdSimulator:
             terminated = torch.zeros_like(arrived)
             new = self._respawn_goals(new, arrived)
         stuck = self.stuck_detector.update(new.position, new.alive & ~arrived)
-        self.stuck_total += stuck.sum(-1)
+        # Count onsets: without replanning an agent stays stuck for many steps.
+        self.stuck_total += (stuck & ~self._stuck_before).sum(-1)
+        self._stuck_before = stuck
         if cfg.stuck.replan == "goal":
             replan = stuck & ~self._exposed(state, control, controlled)
             new = self._respawn_goals(new, replan)
