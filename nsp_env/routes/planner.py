@@ -176,7 +176,7 @@ class RoutePlanner:
                     del self._slots[key]
                     return slot
         old = len(self._dist)
-        grow = max(8, old)
+        grow = max(8, old // 4)  # +25 %: fields are large, the pool is not doubled
         self._dist = torch.cat([self._dist, self._dist.new_empty(grow, self.grid.n_cells)])
         self._next = torch.cat([self._next, self._next.new_empty(grow, self.grid.n_cells)])
         self._free.extend(range(old + grow - 1, old, -1))
