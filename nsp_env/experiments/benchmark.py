@@ -52,6 +52,7 @@ from nsp_env.experiments.drivers import (
     predictor_policy,
 )
 from nsp_env.metrics import collision_rate, window_collision_pairs
+from nsp_env.routes.config import RouteConfig, StuckConfig
 
 MODES = ("closed", "open", "data-closed", "data-open")
 PREDICTOR_NAMES = ("cv", "lstm")
@@ -306,7 +307,16 @@ def data_metrics(
             me = me.reshape(w * size, size)
             replay_tracks = torch.where(me[..., None, None], float("nan"), env_tracks)
             # Nobody leaves: an agent at its goal (standing pedestrians) gets it back at once.
-            config = CrowdConfig(n_agents=size, max_steps=10**6, walls="none", on_goal="respawn")
+            # Goals are the windows' true endpoints 4.8 s ahead: the paper's straight-line
+            # goals, taken as given, no replanning (ADE / FDE as published).
+            config = CrowdConfig(
+                n_agents=size,
+                max_steps=10**6,
+                walls="none",
+                on_goal="respawn",
+                routes=RouteConfig(mode="straight"),
+                stuck=StuckConfig(replan="none"),
+            )
             driver = build_driver(policy, scene, config)
             replay = ReplayPolicy(replay_tracks, start_frame=obs - 1)
             mixed = MixedPolicy([(~me, replay)], default=as_policy(driver))
