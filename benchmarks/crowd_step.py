@@ -27,6 +27,7 @@ def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
     from nsp_env.crowd_models import make_crowd_model
     from nsp_env.env import CrowdConfig, CrowdSimulator
     from nsp_env.physics import step
+    from nsp_env.routes import RouteConfig
 
     world = scenario.nsp_env_scene(n_agents)
     bf16 = model.endswith("-bf16")
@@ -36,6 +37,8 @@ def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
         max_steps=10**9,
         on_goal="respawn",
         network_precision="bfloat16" if bf16 else "float32",
+        # The step as documented in docs/performance.md; routes cost apart (docs/routes.md).
+        routes=RouteConfig(mode="straight"),
     )
     source, force_config = make_crowd_model(crowd, world, config)
     sim = CrowdSimulator(
