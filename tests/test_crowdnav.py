@@ -15,6 +15,7 @@ import nsp_env
 from nsp_env import CrowdNavEnv
 from nsp_env.env import ActionError, CrowdConfig, CrowdEnv
 from nsp_env.env.registration import CROWDNAV_ID
+from nsp_env.routes import RouteConfig
 
 SMALL = {"scene": "corridor", "n_background": 8, "max_steps": 30}
 
@@ -141,7 +142,10 @@ def test_straight_walk_through_empty_scene_reaches_goal() -> None:
 
 
 def test_standing_still_in_a_crowd_is_touched() -> None:
-    kwargs = {"scene": "corridor", "n_background": 30, "max_steps": 60}
+    # The paper's straight-line crowd: its flow crosses the robot's spot on this seed (with
+    # routes the 30 walkers keep to the corridor's cheapest lanes and pass 3 m away).
+    config = CrowdConfig(on_goal="respawn", routes=RouteConfig(mode="straight"))
+    kwargs = {"scene": "corridor", "n_background": 30, "max_steps": 60, "config": config}
     env = CrowdNavEnv(**kwargs)
     obs, _ = env.reset(seed=1)
     r2 = 2 * env.radius_m
