@@ -15,6 +15,7 @@ import torch
 from nsp_env import crowd_v0
 from nsp_env.env import CrowdConfig, CrowdSimulator
 from nsp_env.physics.contacts import ContactDetector
+from nsp_env.routes import RouteConfig
 from nsp_env.scenes import load_scene
 
 N_AGENTS = 12
@@ -245,7 +246,11 @@ def test_bfloat16_networks_are_seeded_and_stay_near_float32() -> None:
     """The opt-in bf16 products keep episodes reproducible and close to the float32 crowd."""
 
     def episode(precision: str) -> list:
-        config = dataclasses.replace(CONFIG, network_precision=precision)
+        # Straight-line goals: a route's sub-goal sits on a 0.2 m grid, so a millimetre of
+        # rounding can pick the next cell and move an agent by centimetres more (0.18 m here).
+        config = dataclasses.replace(
+            CONFIG, network_precision=precision, routes=RouteConfig(mode="straight")
+        )
         env = crowd_v0.parallel_env(
             scene="plaza", n_agents=N_AGENTS, learned_agents=LEARNED, config=config
         )

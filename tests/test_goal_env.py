@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from nsp_env.env import CrowdConfig
 from nsp_env.env.parallel_env import CrowdEnv
 from nsp_env.goals import EndpointCVAE, GoalSampler
 from nsp_env.goals.sampler import start_from_windows
+from nsp_env.routes import RouteConfig
 from nsp_env.scenes import load_scene
 
 
@@ -23,7 +25,10 @@ def test_env_starts_from_windows_with_sampled_goals() -> None:
     options = start_from_windows(sampler, history, scene_index, torch.Generator().manual_seed(3))
     again = start_from_windows(sampler, history, scene_index, torch.Generator().manual_seed(3))
     assert torch.equal(options["goals_px"], again["goals_px"])
-    env = CrowdEnv("plaza", n_agents=len(last), crowd_model="sf25")
+    # The paper's goals, taken as given (routes would move unreachable ones and set the
+    # deadline from the route's length).
+    config = CrowdConfig(n_agents=len(last), routes=RouteConfig(mode="straight"))
+    env = CrowdEnv("plaza", config=config, crowd_model="sf25")
     obs, _ = env.reset(seed=0, options=options)
     assert len(obs) == len(last)
     state = env.sim.state
