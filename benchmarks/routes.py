@@ -22,7 +22,7 @@ import torch
 
 from nsp_env.crowd_models import default_crowd_model, make_crowd_model
 from nsp_env.env import CrowdConfig, CrowdSimulator
-from nsp_env.routes import RouteConfig
+from nsp_env.routes import RouteConfig, StuckConfig
 from nsp_env.scenes import list_scenes, load_scene
 
 
@@ -31,7 +31,12 @@ def check_scene(
 ) -> dict:
     """One run of ``n_agents`` on scene ``name``; goal success and stuck counts."""
     scene = load_scene(name)
-    config = CrowdConfig(n_agents=n_agents, max_steps=steps, routes=RouteConfig(mode=mode))
+    config = CrowdConfig(
+        n_agents=n_agents,
+        max_steps=steps,
+        routes=RouteConfig(mode=mode),
+        stuck=StuckConfig(replan="goal"),  # both modes replan (docs/routes.md's table)
+    )
     model = model or default_crowd_model()
     source, force = make_crowd_model(model, scene, config)
     start = time.perf_counter()

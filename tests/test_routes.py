@@ -17,6 +17,7 @@ from nsp_env.scenes.scene import Scene
 from nsp_env.scenes.sdd import SDD_GRASS, SDD_LABELS, SDD_WALKWAY
 
 MPP = 0.04
+GEODESIC = RouteConfig(mode="geodesic")
 
 
 def _scene(labels: np.ndarray, specs=FLOOR_WALL_LABELS, name: str = "test/routes") -> Scene:
@@ -122,7 +123,7 @@ def test_sealed_pocket_is_not_reachable():
 
 
 def test_user_goal_inside_a_wall_warns_and_is_moved():
-    sim = CrowdSimulator(_wall_with_gap(), CrowdConfig(n_agents=2))
+    sim = CrowdSimulator(_wall_with_gap(), CrowdConfig(n_agents=2, routes=GEODESIC))
     goals = torch.tensor([[215.0, 100.0], [300.0, 100.0]])
     with pytest.warns(RouteWarning, match="1 of the given goals_px"):
         state = sim.reset(seed=0, goals_px=goals)
@@ -200,7 +201,8 @@ def test_routes_are_deterministic():
     from nsp_env.scenes import load_scene
 
     def run() -> torch.Tensor:
-        sim = CrowdSimulator(load_scene("plaza"), CrowdConfig(n_agents=20, max_steps=20))
+        config = CrowdConfig(n_agents=20, max_steps=20, routes=GEODESIC)
+        sim = CrowdSimulator(load_scene("plaza"), config)
         sim.reset(seed=3)
         for _ in range(20):
             sim.step()
@@ -210,7 +212,8 @@ def test_routes_are_deterministic():
 
 
 def test_straight_mode_samples_as_before():
-    """RouteConfig(mode="straight") keeps the paper's sampling: no route planner at all."""
+    """RouteConfig(mode="straight"), the default, keeps the paper's sampling: no planner."""
+    assert CrowdConfig().routes.mode == "straight"
     from nsp_env.scenes import load_scene
 
     sim = CrowdSimulator(
@@ -225,7 +228,7 @@ def test_small_border_band_still_holds_a_hundred(data_root, name):
     from nsp_env.scenes import load_scene
 
     scene = load_scene(name, root=data_root)
-    sim = CrowdSimulator(scene, CrowdConfig(n_agents=100))
+    sim = CrowdSimulator(scene, CrowdConfig(n_agents=100, routes=GEODESIC))
     state = sim.reset(seed=0)
     assert bool(sim.routes.is_reachable(state.position).all())
     assert bool(sim.routes.is_reachable(state.goal).all())

@@ -91,9 +91,9 @@ class CrowdConfig:
             (opt-in, for CPUs with AMX / AVX512-BF16: 1.5-2x faster steps from N = 1000 or
             B = 8 up, none at N <= 200; theta within bf16 rounding; state and outputs stay
             float32; docs/performance.md).
-        routes: geodesic routes round obstacles, reachable starts and goals
-            (`nsp_env.routes`; ``RouteConfig(mode="straight")`` is the paper's straight-line
-            goals and sampling, bit for bit).
+        routes: ``RouteConfig(mode="geodesic")``: geodesic routes round obstacles, reachable
+            starts and goals (`nsp_env.routes`); the default ``mode="straight"`` is the paper's
+            straight-line goals and sampling, bit for bit.
         stuck: when a pedestrian counts as stuck and whether it replans.
     """
 

@@ -558,7 +558,10 @@ class CrowdSimulator:
         # Count onsets: without replanning an agent stays stuck for many steps.
         self.stuck_total += (stuck & ~self._stuck_before).sum(-1)
         self._stuck_before = stuck
-        if cfg.stuck.replan == "goal":
+        replan_mode = cfg.stuck.replan
+        if replan_mode == "auto":
+            replan_mode = "goal" if self.routes is not None else "none"
+        if replan_mode == "goal":
             replan = stuck & ~self._exposed(state, control, controlled)
             new = self._respawn_goals(new, replan)
         self.state = new

@@ -17,7 +17,8 @@ class RouteConfig:
     paper's straight line to the destination.
 
     Attributes:
-        mode: "geodesic" (routes) or "straight" (the paper's goals).
+        mode: "geodesic" (routes) or "straight" (the paper's goals; the default, so that the
+            paper-protocol experiments and every published number stay as they were).
         cell_m: side of the coarse grid the cost fields are computed on, m.
         weak_cost: cost per metre of weak terrain (lawns) relative to free ground (1).
         horizon_s: the sub-goal's look-ahead, s (NSP's 12 x 0.4 s).
@@ -27,7 +28,7 @@ class RouteConfig:
         max_fields: distance fields kept in the cache (least recently used ones are dropped).
     """
 
-    mode: Literal["geodesic", "straight"] = "geodesic"
+    mode: Literal["geodesic", "straight"] = "straight"
     cell_m: float = 0.2
     weak_cost: float = 2.0
     horizon_s: float = 4.8
@@ -66,17 +67,20 @@ class StuckConfig:
         window_s: observation window, s.
         min_displacement_m: displacement under which the pedestrian is stuck, m.
         replan: "goal": a stuck background pedestrian gets a new reachable goal (and route);
-            "none": stuck pedestrians are only counted.
+            "none": stuck pedestrians are only counted; "auto" (default): "goal" with geodesic
+            routes, "none" with the paper's straight-line goals (which stay as they were).
     """
 
     window_s: float = 10.0
     min_displacement_m: float = 0.5
-    replan: Literal["goal", "none"] = "goal"
+    replan: Literal["auto", "goal", "none"] = "auto"
 
     def __post_init__(self) -> None:
         for name in ("window_s", "min_displacement_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"StuckConfig.{name} must be a positive number, got {value}")
-        if self.replan not in ("goal", "none"):
-            raise ValueError(f"StuckConfig.replan must be 'goal' or 'none', got {self.replan!r}")
+        if self.replan not in ("auto", "goal", "none"):
+            raise ValueError(
+                f"StuckConfig.replan must be 'auto', 'goal' or 'none', got {self.replan!r}"
+            )
