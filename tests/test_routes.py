@@ -222,7 +222,6 @@ def test_straight_mode_samples_as_before():
     assert sim.routes is None and sim.spawner.sight and sim.spawner.anywhere_cells is None
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", ["sdd/deathCircle_0", "sdd/hyang_3"])
 def test_small_border_band_still_holds_a_hundred(data_root, name):
     from nsp_env.scenes import load_scene
