@@ -14,7 +14,7 @@ from nsp_env.env import CrowdConfig, CrowdSimulator
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS
 from nsp_env.scenes import load_scene
 from nsp_env.scenes.builtin import BUILTIN_AGENT_RADIUS_PX, BUILTIN_METRES_PER_PIXEL
-from nsp_env.scenes.custom import DEFAULT_AGENT_RADIUS_M, DEFAULT_AGENT_RADIUS_SDD_PX
+from nsp_env.scenes.custom import DEFAULT_AGENT_RADIUS_M, DEFAULT_AGENT_RADIUS_SDD_M
 from nsp_env.scenes.eth_ucy import ETH_UCY_AGENT_RADIUS_M
 from nsp_env.scenes.sdd import SDD_AGENT_RADIUS_PX
 
@@ -59,10 +59,12 @@ def test_scenes_md_builtin_radius_and_custom_defaults() -> None:
     for name in ("plaza", "corridor", "crossing"):
         scene = load_scene(name)
         assert scene.agent_radius_px == px and scene.metres_per_pixel == mpp
-    sdd_px, other_m = quoted(
-        r"agent disc radius; default ([\d.]+) px with the `sdd` set, else ([\d.]+) m", SCENES_MD
+    sdd_m, other_m = quoted(
+        r"agent disc radius; default ([\d.]+) m \(at `metres_per_pixel`\) with the `sdd` set, "
+        r"else ([\d.]+) m",
+        SCENES_MD,
     )
-    assert (sdd_px, other_m) == (DEFAULT_AGENT_RADIUS_SDD_PX, DEFAULT_AGENT_RADIUS_M)
+    assert (sdd_m, other_m) == (DEFAULT_AGENT_RADIUS_SDD_M, DEFAULT_AGENT_RADIUS_M)
 
 
 def test_readme_time_step_and_speed_limit() -> None:

@@ -8,6 +8,7 @@ from typing import Literal
 
 from nsp_env.env.checks import check_count
 from nsp_env.errors import ConfigError
+from nsp_env.routes.config import RouteConfig, StuckConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +149,10 @@ class CrowdConfig:
             ``torch.get_num_threads()`` is (CPU matrix products sum in another order with
             more threads; `nsp_env.env.threads`). False (default) uses the caller's thread
             count: episodes are bitwise identical for the same seed and thread count only.
+        routes: ``RouteConfig(mode="geodesic")``: geodesic routes round obstacles, reachable
+            starts and goals (`nsp_env.routes`); the default ``mode="straight"`` is the paper's
+            straight-line goals and sampling, bit for bit.
+        stuck: when a pedestrian counts as stuck and whether it replans.
     """
 
     n_agents: int = 50
@@ -167,6 +172,8 @@ class CrowdConfig:
     spawn: SpawnConfig = dataclasses.field(default_factory=SpawnConfig)
     observation: ObservationConfig = dataclasses.field(default_factory=ObservationConfig)
     reward: RewardConfig = dataclasses.field(default_factory=RewardConfig)
+    routes: RouteConfig = dataclasses.field(default_factory=RouteConfig)
+    stuck: StuckConfig = dataclasses.field(default_factory=StuckConfig)
 
     def __post_init__(self) -> None:
         check_count(self.n_agents, "n_agents")  # an int: 2.5 agents is a mistake, not 2

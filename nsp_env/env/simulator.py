@@ -9,6 +9,7 @@ metres in observations and rewards.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -36,6 +37,8 @@ from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
 from nsp_env.physics.state import CrowdState
 from nsp_env.physics.step import Forces, StepResult, step
 from nsp_env.physics.walls import WallConstraint
+from nsp_env.routes.planner import RoutePlanner
+from nsp_env.routes.stuck import StuckDetector
 from nsp_env.scenes.scene import Scene
 from nsp_env.task import navigation_reward, reached_goal
 
@@ -75,6 +78,9 @@ class StepOutcome:
         contacts: ``[P, 3]`` int64 (b, i, j) overlapping pairs after this step.
         forces: the three forces that acted during the step, px/s^2.
         physics: the raw physics step (neighbour pairs, tau / k, applied acceleration).
+        stuck: ``[B, N]`` bool, agents found stuck this step (alive, not arrived, displaced
+            under ``StuckConfig.min_displacement_m`` over its window); background ones were
+            given a new goal when ``StuckConfig.replan`` is "goal".
     """
 
     reward: Tensor
@@ -85,6 +91,11 @@ class StepOutcome:
     contacts: Tensor
     forces: Forces
     physics: StepResult
+    stuck: Tensor | None = None
+
+
+class RouteWarning(UserWarning):
+    """A given goal was not reachable and was moved to the nearest reachable point."""
 
 
 def expand_histories(
@@ -201,8 +212,27 @@ class CrowdSimulator:
         self._set_radii(agent_radius_px)
         self.goal_radius_px = self.config.goal_radius_m / mpp
         self.field = ObstacleField.from_scene(scene, self.device)
+        routes = self.config.routes
+        # Routes are planned for the widest disc: a gap it passes every disc passes.
+        self.routes = (
+            RoutePlanner(scene, float(self.radii_px.max()), routes, self.device)
+            if routes.mode == "geodesic"
+            else None
+        )
         # Goal line-of-sight clearance: the crowd's radius (a preference, not a constraint).
-        self.spawner = SpawnSampler(scene, self.device, clearance_px=self.crowd_radius_px)
+        self.spawner = SpawnSampler(
+            scene,
+            self.device,
+            clearance_px=self.crowd_radius_px,
+            reachable_px=None if self.routes is None else self.routes.grid.reachable_px,
+        )
+        stuck = self.config.stuck
+        self.stuck_detector = StuckDetector(
+            max(1, round(stuck.window_s / self.config.dt)), stuck.min_displacement_m / mpp
+        )
+        self._route_slot: Tensor | None = None
+        #: ``[B]`` stuck-pedestrian onsets (an agent flagged after a step it was not) since reset.
+        self.stuck_total = torch.zeros(self.n_envs, dtype=torch.int64, device=self.device)
         self.walls = (
             WallConstraint(scene.obstacle_mask, self.device)
             if self.config.walls == "solid"
@@ -336,6 +366,8 @@ class CrowdSimulator:
             )
             position = self.spawner.positions(b, n, separation, g)
         goal = self._given(goals_px, "goals_px")
+        if goal is not None and self.routes is not None:
+            goal = self._reachable_goals(goal)
         if goal is None:
             goal = self.spawner.goals(
                 position,
@@ -343,10 +375,15 @@ class CrowdSimulator:
                 spawn.candidates,
                 g,
             )
+        if self.routes is not None:
+            self._route_slot = self.routes.assign(goal)
         velocity, time_left = self._start_motion(
             position, goal, self._given(velocities_px, "velocities_px")
         )
         alive = torch.ones(b, n, dtype=torch.bool, device=self.device)
+        self.stuck_detector.reset(position)
+        self.stuck_total.zero_()
+        self._stuck_before = torch.zeros_like(alive)
         self.state = CrowdState(position, velocity, goal, time_left, alive)
         self.step_count = 0
         self.last_forces = None
@@ -390,7 +427,9 @@ class CrowdSimulator:
             if generators is None
             else [self._spawn(e.reshape(1), generators[int(e)]) for e in envs]
         )
-        position, goal, velocity, time_left = (torch.cat(part) for part in zip(*draws, strict=True))
+        position, goal, velocity, time_left, slot = (
+            None if part[0] is None else torch.cat(part) for part in zip(*draws, strict=True)
+        )
         fields = {
             "position": state.position.clone(),
             "velocity": state.velocity.clone(),
@@ -404,6 +443,14 @@ class CrowdSimulator:
         fields["time_left"][envs] = time_left
         fields["alive"][envs] = True
         self.state = state.replace(**fields)
+        if slot is not None:
+            route_slot = self._route_slot.clone()
+            route_slot[envs] = slot
+            self._route_slot = route_slot
+        agents = mask[:, None].expand(self.n_envs, self.n_agents)
+        self.stuck_detector.restart(agents, self.state.position)
+        self.stuck_total[envs] = 0
+        self._stuck_before = self._stuck_before & ~agents
         self.ledger.reset(mask)
         if self._last_colliding is not None:
             self._last_colliding = self._last_colliding & ~mask[:, None]
@@ -415,7 +462,8 @@ class CrowdSimulator:
         return self.state
 
     def _spawn(self, envs: Tensor, generator: torch.Generator) -> tuple[Tensor, ...]:
-        """Starts, goals, start velocities and deadlines for the environments ``envs``."""
+        """Starts, goals, start velocities, deadlines and route slots (None without routes)
+        for the environments ``envs``."""
         spawn = self.config.spawn
         radius = self.radius_px if self.uniform_radius else self.radii_px[envs]
         position = self.spawner.positions(
@@ -427,8 +475,12 @@ class CrowdSimulator:
             spawn.candidates,
             generator,
         )
-        velocity, time_left = self._start_motion(position, goal, generator=generator)
-        return position, goal, velocity, time_left
+        slot = None
+        if self.routes is not None:
+            keep = None if self._route_slot is None else self._route_slot
+            slot = self.routes.assign(goal, keep=keep)
+        velocity, time_left = self._start_motion(position, goal, generator=generator, slot=slot)
+        return position, goal, velocity, time_left, slot
 
     @pinned_when_deterministic
     def warm_start(self, histories: Tensor) -> None:
@@ -459,6 +511,31 @@ class CrowdSimulator:
         check_inside(h, "histories_px", self.scene.width, self.scene.height)
         return h
 
+    def _reachable_goals(self, goal: Tensor) -> Tensor:
+        """Given goals, unreachable ones moved to the nearest reachable point (with a warning)."""
+        snapped = self.routes.snap(goal)
+        moved = (snapped != goal).any(-1)
+        if bool(moved.any()):
+            far = torch.linalg.vector_norm(snapped - goal, dim=-1).max() * self.metres_per_pixel
+            warnings.warn(
+                f"{int(moved.sum())} of the given goals_px lie outside the reachable part of "
+                f"scene {self.scene.name!r} (on or within a disc radius plus "
+                f"{self.config.routes.goal_margin_m} m of an obstacle or the border, or cut "
+                f"off); moved to the nearest reachable point (at most {float(far):.2f} m); "
+                "pass reachable goals (RoutePlanner.snap) or RouteConfig(mode='straight')",
+                RouteWarning,
+                stacklevel=3,
+            )
+        return snapped
+
+    def _route_length(self, position: Tensor, goal: Tensor, slot: Tensor | None) -> Tensor:
+        """Distance to the goal along the route (straight where there is none), px."""
+        straight = torch.linalg.vector_norm(goal - position, dim=-1)
+        if self.routes is None or slot is None:
+            return straight
+        geodesic = self.routes.remaining_px(position, slot)
+        return torch.where(torch.isfinite(geodesic), geodesic.clamp_min(straight), straight)
+
     def _given(self, value: Tensor | np.ndarray | None, name: str) -> Tensor | None:
         if value is None:
             return None
@@ -484,14 +561,17 @@ class CrowdSimulator:
         goal: Tensor,
         velocity: Tensor | None = None,
         generator: torch.Generator | None = None,
+        slot: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Start velocity (``velocity`` if given, else towards the goal at a sampled speed)
-        and arrival deadline (the distance at that speed, at least the minimum speed)."""
+        and arrival deadline (the distance at that speed, at least the minimum speed).
+        ``slot``: the agents' route fields (default: the whole batch's, `_route_slot`)."""
         spawn, mpp = self.config.spawn, self.metres_per_pixel
         g = self.generator if generator is None else generator
+        slot = self._route_slot if slot is None else slot
         shape = position.shape[:-1]
         to_goal = goal - position
-        distance = torch.linalg.vector_norm(to_goal, dim=-1)
+        distance = self._route_length(position, goal, slot)
         if velocity is not None:
             speed = torch.linalg.vector_norm(velocity, dim=-1).clamp_min(spawn.min_speed_mps / mpp)
         else:
@@ -499,6 +579,10 @@ class CrowdSimulator:
                 shape, generator=g, device=self.device
             )
             speed = speed.clamp_min(spawn.min_speed_mps) / mpp  # px/s
+            if self.routes is not None:  # set off along the route
+                ahead = speed * self.config.routes.horizon_s
+                aim, _, _ = self.routes.subgoals(position, goal, slot, ahead)
+                to_goal = aim - position
             heading = torch.atan2(to_goal[..., 1], to_goal[..., 0])
             heading = heading + spawn.heading_jitter_rad * (
                 2 * torch.rand(shape, generator=g, device=self.device) - 1
@@ -537,8 +621,9 @@ class CrowdSimulator:
         before = state
         if self.background_policy is not None:
             control, controlled, alpha = self._background(state, control, controlled, alpha)
+        steer = self._steering(state)
         result = step(
-            state,
+            steer,
             self.field,
             self.crowd_model,
             self.force_config,
@@ -547,7 +632,7 @@ class CrowdSimulator:
             alpha=alpha,
             visible=self.visible,
         )
-        new = result.state
+        new = result.state.replace(goal=state.goal, time_left=state.time_left - cfg.dt)
         if self.walls is not None:
             # Centres that stepped off the map go back onto its edge; two passes of the wall
             # projection (the edge counts as a wall) then settle discs in concave corners, and
@@ -586,6 +671,16 @@ class CrowdSimulator:
         else:
             terminated = torch.zeros_like(arrived)
             new = self._respawn_goals(new, arrived)
+        stuck = self.stuck_detector.update(new.position, new.alive & ~arrived)
+        # Count onsets: without replanning an agent stays stuck for many steps.
+        self.stuck_total += (stuck & ~self._stuck_before).sum(-1)
+        self._stuck_before = stuck
+        replan_mode = cfg.stuck.replan
+        if replan_mode == "auto":
+            replan_mode = "goal" if self.routes is not None else "none"
+        if replan_mode == "goal":
+            replan = stuck & ~self._exposed(state, control, controlled)
+            new = self._respawn_goals(new, replan)
         self.state = new
         self.step_count += 1
         self.last_forces = result.forces
@@ -594,8 +689,42 @@ class CrowdSimulator:
             (self.n_envs,), self.step_count >= cfg.max_steps, dtype=torch.bool, device=self.device
         )
         return StepOutcome(
-            reward, arrived, terminated, truncated, colliding, contacts, result.forces, result
+            reward,
+            arrived,
+            terminated,
+            truncated,
+            colliding,
+            contacts,
+            result.forces,
+            result,
+            stuck,
         )
+
+    def _exposed(self, state: CrowdState, control: Tensor | None, controlled: Tensor | None):
+        """``[B, N]`` bool, agents driven by the caller's ``control`` (not replanned)."""
+        if control is None:
+            return torch.zeros_like(state.alive)
+        return state.alive if controlled is None else controlled & state.alive
+
+    def _steering(self, state: CrowdState) -> CrowdState:
+        """The state the forces see: with routes, each goal replaced by its sub-goal on the
+        route, ``RouteConfig.horizon_s`` ahead at the agent's desired speed (the geodesic
+        distance over the time left, capped), and the time left by the time to it."""
+        if self.routes is None or self._route_slot is None:
+            return state
+        dt = self.config.dt
+        remaining = self._route_length(state.position, state.goal, self._route_slot)
+        speed = remaining / state.time_left.clamp_min(dt)
+        cap = self.force_config.max_desired_speed
+        if cap is not None:
+            speed = speed.clamp_max(cap)
+        speed = speed.clamp_min(1e-3)
+        lookahead = speed * self.config.routes.horizon_s
+        subgoal, path, direct = self.routes.subgoals(
+            state.position, state.goal, self._route_slot, lookahead
+        )
+        time_left = torch.where(direct, state.time_left, path / speed)
+        return state.replace(goal=subgoal, time_left=time_left)
 
     def _background(
         self,
@@ -627,12 +756,13 @@ class CrowdSimulator:
                 alpha = extra if alpha is None else alpha + extra
         return control, controlled, alpha
 
-    def _respawn_goals(self, state: CrowdState, arrived: Tensor) -> CrowdState:
-        """on_goal="respawn": agents that arrived get a fresh goal and deadline."""
-        if not bool(arrived.any()):
+    def _respawn_goals(self, state: CrowdState, agents: Tensor) -> CrowdState:
+        """New goal and deadline for ``agents`` ``[B, N]`` bool (on_goal="respawn" arrivals,
+        stuck pedestrians replanning); their stuck window starts again."""
+        if not bool(agents.any()):
             return state
         spawn = self.config.spawn
-        env, agent = arrived.nonzero(as_tuple=True)  # only the arrivals draw new goals
+        env, agent = agents.nonzero(as_tuple=True)  # only these agents draw new goals
         here = state.position[env, agent]
         goal = self.spawner.goals(
             here,
@@ -640,11 +770,18 @@ class CrowdSimulator:
             spawn.candidates,
             self.generator,
         )
+        slot = None
+        if self.routes is not None:
+            slot = self.routes.assign(goal, keep=self._route_slot)
+            new_slot = self._route_slot.clone()
+            new_slot[env, agent] = slot
+            self._route_slot = new_slot
         speed_px = spawn.preferred_speed_mps / self.metres_per_pixel
-        time_left = spawn.deadline_slack * torch.linalg.vector_norm(goal - here, dim=-1) / speed_px
+        time_left = spawn.deadline_slack * self._route_length(here, goal, slot) / speed_px
         new_goal, new_time = state.goal.clone(), state.time_left.clone()
         new_goal[env, agent] = goal
         new_time[env, agent] = time_left.clamp_min(self.config.dt)
+        self.stuck_detector.restart(agents, state.position)
         return state.replace(goal=new_goal, time_left=new_time)
 
     # -- rendering -------------------------------------------------------------------------

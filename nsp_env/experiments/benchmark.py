@@ -52,6 +52,7 @@ from nsp_env.experiments.drivers import (
     predictor_policy,
 )
 from nsp_env.metrics import collision_rate, window_collision_pairs
+from nsp_env.routes.config import RouteConfig, StuckConfig
 
 MODES = ("closed", "open", "data-closed", "data-open")
 PREDICTOR_NAMES = ("cv", "lstm")
@@ -202,6 +203,7 @@ def closed_loop_metrics(
         "goal_success": float(rollout.goal_success()[0]),
         "time_to_goal_s": float(rollout.time_to_goal()[0]),
         "path_ratio": float(np.mean(ratios)) if ratios else None,
+        "stuck_events": int(sim.stuck_total.sum()),
     }
     out.update(speed_summary(_speeds(pos, present, dt, mpp), dataset_speeds(scene_name, data_root)))
     return out
@@ -305,7 +307,16 @@ def data_metrics(
             me = me.reshape(w * size, size)
             replay_tracks = torch.where(me[..., None, None], float("nan"), env_tracks)
             # Nobody leaves: an agent at its goal (standing pedestrians) gets it back at once.
-            config = CrowdConfig(n_agents=size, max_steps=10**6, walls="none", on_goal="respawn")
+            # Goals are the windows' true endpoints 4.8 s ahead: the paper's straight-line
+            # goals, taken as given, no replanning (ADE / FDE as published).
+            config = CrowdConfig(
+                n_agents=size,
+                max_steps=10**6,
+                walls="none",
+                on_goal="respawn",
+                routes=RouteConfig(mode="straight"),
+                stuck=StuckConfig(replan="none"),
+            )
             driver = build_driver(policy, scene, config)
             replay = ReplayPolicy(replay_tracks, start_frame=obs - 1)
             mixed = MixedPolicy([(~me, replay)], default=as_policy(driver))
@@ -426,6 +437,7 @@ COLUMNS = (
     ("success %", "goal_success", "{:.1%}"),
     ("time to goal s", "time_to_goal_s", "{:.1f}"),
     ("path / line", "path_ratio", "{:.3f}"),
+    ("stuck", "stuck_events", "{:.1f}"),
     ("speed mean m/s", "speed_mean", "{:.2f}"),
     ("speed std", "speed_std", "{:.2f}"),
     ("speed p10/p50/p90", None, None),
@@ -441,6 +453,7 @@ NUMERIC = (
     "goal_success",
     "time_to_goal_s",
     "path_ratio",
+    "stuck_events",
     "speed_mean",
     "speed_std",
     "speed_p10",
