@@ -24,6 +24,9 @@ import torch
 from nsp_env.env import CrowdNavVectorEnv
 from nsp_env.env.sb3_vec_env import CrowdNavSB3VecEnv
 
+#: The --smoke budget (CI); the defaults are the documented run.
+SMOKE = {"timesteps": 256, "n_envs": 4, "eval_episodes": 4, "n_background": 6, "max_steps": 20}
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -38,11 +41,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-seed", type=int, default=10_000)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--out", type=Path, default=Path("crowdnav_vec"))
-    p.add_argument("--smoke", action="store_true", help="tiny budget (CI): seconds, no plot")
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="tiny budget (CI, seconds): "
+        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
+        + "; options given explicitly still win",
+    )
     args = p.parse_args(argv)
     if args.smoke:
-        args.timesteps, args.n_envs, args.eval_episodes = 256, 4, 4
-        args.n_background, args.max_steps = 6, 20
+        p.set_defaults(**SMOKE)
+        args = p.parse_args(argv)
     return args
 
 

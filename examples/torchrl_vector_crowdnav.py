@@ -19,6 +19,9 @@ from pathlib import Path
 
 import torch
 
+#: The --smoke budget (CI); the defaults are the documented run.
+SMOKE = {"n_envs": 4, "steps": 8, "iterations": 2, "epochs": 1, "n_background": 6, "max_steps": 10}
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -32,11 +35,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-steps", type=int, default=150, help="episode limit, steps of 0.4 s")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("torchrl_vec"))
-    p.add_argument("--smoke", action="store_true", help="tiny budget (CI): seconds")
+    p.add_argument(
+        "--smoke",
+        action="store_true",
+        help="tiny budget (CI, seconds): "
+        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
+        + "; options given explicitly still win",
+    )
     args = p.parse_args(argv)
     if args.smoke:
-        args.n_envs, args.steps, args.iterations, args.epochs = 4, 8, 2, 1
-        args.n_background, args.max_steps = 6, 10
+        p.set_defaults(**SMOKE)
+        args = p.parse_args(argv)
     return args
 
 
