@@ -46,6 +46,8 @@ from sb3_supersuit import (
     train_shared_ppo,
 )
 
+from nsp_env.cli.smoke import parse_with_smoke
+
 #: The budget of ``--smoke``: every code path once, in seconds.
 SMOKE = {"timesteps": 256, "eval_episodes": 1, "n_agents": 20, "max_steps": 40}
 
@@ -63,18 +65,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--n-copies", type=int, default=2, help="crowd copies stepped in training")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed")
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="a quick run for tests and CI (seconds, not a result): "
-        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
-        + "; options given explicitly still win",
-    )
-    args = p.parse_args(argv)
-    if args.smoke:
-        p.set_defaults(**SMOKE)
-        args = p.parse_args(argv)
-    return args
+    return parse_with_smoke(p, argv, SMOKE)
 
 
 def evaluate_in_crowd(env_kwargs: dict, slots: list[int], seeds: list[int]) -> dict:

@@ -30,6 +30,8 @@ from pathlib import Path
 import torch
 from sb3_supersuit import default_background, rl_crowd
 
+from nsp_env.cli.smoke import parse_with_smoke
+
 ENV_NAME = "nsp_crowd_parallel"
 
 
@@ -53,18 +55,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         help="join this Ray cluster (e.g. auto or ray://host:10001); default: a local instance",
     )
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="a quick run for tests and CI (seconds, not a result): "
-        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
-        + "; options given explicitly still win",
-    )
-    args = p.parse_args(argv)
-    if args.smoke:
-        p.set_defaults(**SMOKE)
-        args = p.parse_args(argv)
-    return args
+    return parse_with_smoke(p, argv, SMOKE)
 
 
 def _float(value) -> float | None:

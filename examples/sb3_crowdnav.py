@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 import nsp_env  # noqa: F401 - registers nsp_env/CrowdNav-v0
+from nsp_env.cli.smoke import parse_with_smoke
 from nsp_env.env.crowdnav import CrowdNavEnv, default_background_policy
 from nsp_env.env.registration import CROWDNAV_ID
 
@@ -55,18 +56,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="a quick run for tests and CI (seconds, not a result): "
-        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
-        + "; options given explicitly still win",
-    )
-    args = p.parse_args(argv)
-    if args.smoke:
-        p.set_defaults(**SMOKE)
-        args = p.parse_args(argv)
-    return args
+    return parse_with_smoke(p, argv, SMOKE)
 
 
 def env_kwargs(args: argparse.Namespace) -> dict:

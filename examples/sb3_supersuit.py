@@ -40,6 +40,7 @@ import torch
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from nsp_env import crowd_v0
+from nsp_env.cli.smoke import parse_with_smoke
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.parallel_env import CrowdEnv
 
@@ -392,18 +393,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--n-copies", type=int, default=2, help="crowd copies (concat_vec_envs_v1)")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed")
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="a quick run for tests and CI (seconds, not a result): "
-        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
-        + "; options given explicitly still win",
-    )
-    args = p.parse_args(argv)
-    if args.smoke:
-        p.set_defaults(**SMOKE)
-        args = p.parse_args(argv)
-    return args
+    return parse_with_smoke(p, argv, SMOKE)
 
 
 class SharedPPORun(NamedTuple):

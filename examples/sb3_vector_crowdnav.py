@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nsp_env.cli.smoke import parse_with_smoke
 from nsp_env.env import CrowdNavVectorEnv
 from nsp_env.env.sb3_vec_env import CrowdNavSB3VecEnv
 
@@ -41,18 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-seed", type=int, default=10_000)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--out", type=Path, default=Path("crowdnav_vec"))
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="tiny budget (CI, seconds): "
-        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
-        + "; options given explicitly still win",
-    )
-    args = p.parse_args(argv)
-    if args.smoke:
-        p.set_defaults(**SMOKE)
-        args = p.parse_args(argv)
-    return args
+    return parse_with_smoke(p, argv, SMOKE)
 
 
 def make_envs(args: argparse.Namespace, n_envs: int) -> CrowdNavVectorEnv:

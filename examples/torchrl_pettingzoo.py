@@ -31,6 +31,8 @@ from pathlib import Path
 import torch
 from sb3_supersuit import default_background, rl_crowd
 
+from nsp_env.cli.smoke import parse_with_smoke
+
 GROUP = "ped"  # TorchRL groups PettingZoo agents by the name before "_": ped_0, ped_1, ...
 
 
@@ -50,18 +52,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-steps", type=int, default=200, help="episode limit, steps of 0.4 s")
     p.add_argument("--epochs", type=int, default=5, help="PPO epochs per iteration")
     p.add_argument("--seed", type=int, default=0, help="seed")
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="a quick run for tests and CI (seconds, not a result): "
-        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
-        + "; options given explicitly still win",
-    )
-    args = p.parse_args(argv)
-    if args.smoke:
-        p.set_defaults(**SMOKE)
-        args = p.parse_args(argv)
-    return args
+    return parse_with_smoke(p, argv, SMOKE)
 
 
 def make_env(args: argparse.Namespace):

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import torch
 
+from nsp_env.cli.smoke import parse_with_smoke
+
 #: The --smoke budget (CI); the defaults are the documented run.
 SMOKE = {"n_envs": 4, "steps": 8, "iterations": 2, "epochs": 1, "n_background": 6, "max_steps": 10}
 
@@ -35,18 +37,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-steps", type=int, default=150, help="episode limit, steps of 0.4 s")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("torchrl_vec"))
-    p.add_argument(
-        "--smoke",
-        action="store_true",
-        help="tiny budget (CI, seconds): "
-        + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in SMOKE.items())
-        + "; options given explicitly still win",
-    )
-    args = p.parse_args(argv)
-    if args.smoke:
-        p.set_defaults(**SMOKE)
-        args = p.parse_args(argv)
-    return args
+    return parse_with_smoke(p, argv, SMOKE)
 
 
 def make_modules(env):

@@ -165,4 +165,5 @@ def test_smoke_flag_sets_the_small_budget_and_explicit_options_win() -> None:
     assert {k: getattr(smoke, k) for k in ex.SMOKE} == ex.SMOKE
     assert ex.parse_args(["--smoke", "--timesteps", "512"]).timesteps == 512
     for path in sorted(EXAMPLES.glob("*.py")):  # every example has the flag
-        assert '"--smoke"' in path.read_text() and "SMOKE = {" in path.read_text(), path.name
+        text = path.read_text()
+        assert "parse_with_smoke(" in text and "SMOKE = {" in text, path.name
