@@ -25,6 +25,7 @@ from nsp_env.env.observation import (
 )
 from nsp_env.env.registration import CROWDNAV_ID
 from nsp_env.env.vector_env import default_vector_config
+from nsp_env.errors import ConfigError
 from nsp_env.scenes import load_scene
 
 SMALL = {"scene": "corridor", "n_background": 8, "background_policy": "sf25"}
@@ -287,3 +288,9 @@ def test_crowdnav_robot_preset():
     assert single.action_space.high.tolist() == [2.5, 2.5]
     with pytest.raises(ValueError, match="unknown robot preset"):
         CrowdNavEnv(scene="plaza", n_background=3, robot="pr2")
+
+
+@pytest.mark.parametrize("num_envs", [2.5, 0, True, "4"])
+def test_num_envs_must_be_a_positive_int(num_envs):
+    with pytest.raises(ConfigError, match="num_envs must be"):
+        CrowdNavVectorEnv(num_envs, scene="corridor", n_background=2)

@@ -24,6 +24,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from nsp_env.env.checks import check_count
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.crowdnav import crowdnav_setup
 from nsp_env.env.observation import controlled_observations, distances_from, from_frame
@@ -83,8 +84,7 @@ class CrowdTensorEnv:
         data_root: str | None = None,
         device: str | torch.device = "cpu",
     ):
-        if int(n_learned) < 1 or int(num_envs) < 1:
-            raise ConfigError(f"num_envs and n_learned must be >= 1, got {num_envs}, {n_learned}")
+        num_envs, n_learned = check_count(num_envs, "num_envs"), check_count(n_learned, "n_learned")
         config = default_vector_config() if config is None else config
         if config.on_goal != "respawn":
             raise ConfigError(

@@ -44,7 +44,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 from torch import Tensor
 
-from nsp_env.env.checks import check_seed
+from nsp_env.env.checks import check_count, check_seed
 from nsp_env.env.config import CrowdConfig, ObservationConfig, RewardConfig
 from nsp_env.env.crowdnav import (
     CONTROLLED,
@@ -124,8 +124,7 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         data_root: str | None = None,
         device: str | torch.device = "cpu",
     ):
-        if int(num_envs) < 1:
-            raise ConfigError(f"num_envs must be at least 1, got {num_envs}")
+        num_envs = check_count(num_envs, "num_envs")  # an int: 2.5 environments is a mistake
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if config is None:
