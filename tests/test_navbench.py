@@ -128,3 +128,24 @@ def test_navbench_cli_smoke(tmp_path):
     )  # fmt: skip
     assert bad.returncode == 2 and "unknown controller" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_sb3_model_of_the_social_navigation_task_is_refused_by_name(tmp_path):
+    """A PPO trained through CrowdNavVectorEnv (egocentric observations, 60 entries here) does
+    not read CrowdNavEnv's classic observations (61): a ConfigError saying so, not SB3's own
+    shape error from inside predict."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from nsp_env.env import CrowdNavVectorEnv
+    from nsp_env.env.sb3_vec_env import CrowdNavSB3VecEnv
+    from nsp_env.errors import ConfigError
+
+    vec = CrowdNavSB3VecEnv(
+        CrowdNavVectorEnv(2, scene="corridor", n_background=2, background_policy="sf25")
+    )
+    PPO("MlpPolicy", vec, n_steps=8, batch_size=8, device="cpu").save(tmp_path / "v.zip")
+    env = CrowdNavEnv(scene="corridor", n_background=2, background_policy="sf25", max_steps=3)
+    controller = make_controller(f"sb3:{tmp_path / 'v.zip'}")
+    with pytest.raises(ConfigError, match="social-navigation task"):
+        run_episodes(env, controller, [0])

@@ -30,6 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from nsp_env.errors import ConfigError
 from nsp_env.experiments.drivers import build_driver, is_force_model
 from nsp_env.physics.step import compute_forces
 
@@ -150,12 +151,12 @@ class SB3Controller:
         try:
             import stable_baselines3 as sb3
         except ImportError:
-            raise ValueError(
+            raise ConfigError(
                 "sb3: controllers need stable-baselines3; pip install -e '.[rl]'"
             ) from None
         file = Path(path)
         if not file.is_file():
-            raise ValueError(f"SB3 checkpoint {path} not found; give the path to the model .zip")
+            raise ConfigError(f"SB3 checkpoint {path} not found; give the path to the model .zip")
         self.model = getattr(sb3, algorithm.upper()).load(file, device="cpu")
         stats = file.with_name("vecnormalize.pkl")
         self.normaliser = None
@@ -164,7 +165,16 @@ class SB3Controller:
                 self.normaliser = pickle.load(f)
 
     def reset(self, env: Any, seed: int) -> None:
-        """Deterministic policy: nothing to reset."""
+        """Deterministic policy, nothing to reset; the model must read the env's observations."""
+        expected, given = self.model.observation_space.shape, env.observation_space.shape
+        if expected != given:
+            raise ConfigError(
+                f"the SB3 model reads observations of shape {expected}, but navbench's "
+                f"CrowdNav-v0 gives {given}: navbench scores CrowdNavEnv's classic task "
+                "(world-axes observations and actions, docs/navbench.md); a model trained on "
+                "CrowdNavVectorEnv's social-navigation task (egocentric, goal-frame actions) "
+                "cannot be scored here yet"
+            )
 
     def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
         obs = observation[None]
