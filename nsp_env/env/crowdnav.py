@@ -199,6 +199,7 @@ class CrowdNavSetup:
         background_policy: what drives the background (a name, source or policy).
         simulator_arguments: keyword arguments of `CrowdSimulator` (crowd model, force
             configuration or background policy; per-slot radii when the robot's differs).
+        robot_visible: whether the crowd sees the controlled agent (a robot preset may hide it).
     """
 
     scene: Scene
@@ -208,6 +209,17 @@ class CrowdNavSetup:
     max_speed_mps: float | None
     background_policy: Any
     simulator_arguments: dict
+    robot_visible: bool = True
+
+    def simulator(self, n_envs: int, device: str | torch.device = "cpu") -> CrowdSimulator:
+        """The `CrowdSimulator` of ``n_envs`` such crowds; an invisible controlled agent is
+        left out of the crowd's forces."""
+        sim = CrowdSimulator(
+            self.scene, self.config, n_envs=n_envs, device=device, **self.simulator_arguments
+        )
+        if not self.robot_visible:
+            sim.visible = invisible_slot(n_envs, self.config.n_agents, CONTROLLED, sim.device)
+        return sim
 
 
 def crowdnav_setup(
@@ -220,8 +232,14 @@ def crowdnav_setup(
     max_speed_mps: float | None = None,
     max_acceleration_mps2: float | None = None,
     data_root: str | None = None,
+    robot: str | RobotPreset | None = None,
+    robot_visible: bool | None = None,
 ) -> CrowdNavSetup:
-    """Check and resolve CrowdNav's arguments (`CrowdNavEnv` documents them)."""
+    """Check and resolve CrowdNav's arguments (`CrowdNavEnv` documents them); the robot
+    preset fills the robot arguments not given."""
+    radius_m, max_speed_mps, max_acceleration_mps2, robot_visible = apply_robot_preset(
+        robot, radius_m, max_speed_mps, max_acceleration_mps2, robot_visible
+    )
     config = config or CrowdConfig(on_goal="respawn")
     changes: dict[str, Any] = {}
     if n_background is not None:
@@ -263,6 +281,7 @@ def crowdnav_setup(
         ),
         background_policy=background_policy,
         simulator_arguments=arguments,
+        robot_visible=robot_visible,
     )
 
 
@@ -337,9 +356,6 @@ class CrowdNavEnv(gymnasium.Env):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, "
                 f"got {render_mode!r}"
             )
-        radius_m, max_speed_mps, max_acceleration_mps2, robot_visible = apply_robot_preset(
-            robot, radius_m, max_speed_mps, max_acceleration_mps2, robot_visible
-        )
         setup = crowdnav_setup(
             scene,
             n_background=n_background,
@@ -350,6 +366,8 @@ class CrowdNavEnv(gymnasium.Env):
             max_speed_mps=max_speed_mps,
             max_acceleration_mps2=max_acceleration_mps2,
             data_root=data_root,
+            robot=robot,
+            robot_visible=robot_visible,
         )
         self.scene, config = setup.scene, setup.config
         mpp = self.scene.metres_per_pixel
@@ -359,10 +377,8 @@ class CrowdNavEnv(gymnasium.Env):
         self.crowd_radius_m = setup.crowd_radius_m
         self.max_speed_mps = setup.max_speed_mps
         self.background_policy = setup.background_policy
-        self.sim = CrowdSimulator(self.scene, config, n_envs=1, **setup.simulator_arguments)
-        self.robot_visible = bool(robot_visible)
-        if not self.robot_visible:
-            self.sim.visible = invisible_slot(1, config.n_agents, CONTROLLED, self.sim.device)
+        self.sim = setup.simulator(n_envs=1)
+        self.robot_visible = setup.robot_visible
         self.render_mode = render_mode
         n = config.n_agents
         self._controlled = torch.zeros(1, n, dtype=torch.bool)

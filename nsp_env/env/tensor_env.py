@@ -29,7 +29,7 @@ from nsp_env.env.config import CrowdConfig
 from nsp_env.env.crowdnav import crowdnav_setup
 from nsp_env.env.observation import controlled_observations, distances_from, from_frame
 from nsp_env.env.parallel_env import ActionError
-from nsp_env.env.simulator import CrowdSimulator, limit_speed
+from nsp_env.env.simulator import limit_speed
 from nsp_env.env.vector_env import _seeds, default_vector_config
 from nsp_env.errors import ConfigError
 from nsp_env.physics.state import CrowdState
@@ -104,13 +104,7 @@ class CrowdTensorEnv:
         self.scene, self.config = setup.scene, setup.config
         self.max_speed_mps = setup.max_speed_mps
         self.num_envs, self.n_learned = int(num_envs), int(n_learned)
-        self.sim = CrowdSimulator(
-            self.scene,
-            self.config,
-            n_envs=self.num_envs,
-            device=device,
-            **setup.simulator_arguments,
-        )
+        self.sim = setup.simulator(self.num_envs, device)
         self.device = self.sim.device
         b, n, k = self.num_envs, self.config.n_agents, self.n_learned
         self._learned = torch.zeros(b, n, dtype=torch.bool, device=self.device)

@@ -49,9 +49,7 @@ from nsp_env.env.config import CrowdConfig, ObservationConfig, RewardConfig
 from nsp_env.env.crowdnav import (
     CONTROLLED,
     RobotPreset,
-    apply_robot_preset,
     crowdnav_setup,
-    invisible_slot,
 )
 from nsp_env.env.observation import (
     NEIGHBOUR_FEATURES,
@@ -62,7 +60,7 @@ from nsp_env.env.observation import (
     observation_size,
 )
 from nsp_env.env.parallel_env import ActionError
-from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
+from nsp_env.env.simulator import StepOutcome, limit_speed
 from nsp_env.errors import ConfigError
 from nsp_env.physics.state import CrowdState
 from nsp_env.scenes import Scene
@@ -129,9 +127,6 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if config is None:
             config = default_vector_config()
-        radius_m, max_speed_mps, max_acceleration_mps2, robot_visible = apply_robot_preset(
-            robot, radius_m, max_speed_mps, max_acceleration_mps2, robot_visible
-        )
         setup = crowdnav_setup(
             scene,
             n_background=n_background,
@@ -142,6 +137,8 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
             max_speed_mps=max_speed_mps,
             max_acceleration_mps2=max_acceleration_mps2,
             data_root=data_root,
+            robot=robot,
+            robot_visible=robot_visible,
         )
         self.scene, self.config = setup.scene, setup.config
         self.radius_m, self.crowd_radius_m = setup.radius_m, setup.crowd_radius_m
@@ -150,19 +147,9 @@ class CrowdNavVectorEnv(gymnasium.vector.VectorEnv):
         self.terminate_on_collision = bool(terminate_on_collision)
         self.render_mode = render_mode
         self.num_envs = int(num_envs)
-        self.sim = CrowdSimulator(
-            self.scene,
-            self.config,
-            n_envs=self.num_envs,
-            device=device,
-            **setup.simulator_arguments,
-        )
+        self.sim = setup.simulator(self.num_envs, device)
         self.device = self.sim.device
-        self.robot_visible = bool(robot_visible)
-        if not self.robot_visible:
-            self.sim.visible = invisible_slot(
-                self.num_envs, self.config.n_agents, CONTROLLED, self.device
-            )
+        self.robot_visible = setup.robot_visible
         b, n = self.num_envs, self.config.n_agents
         self._controlled = torch.zeros(b, n, dtype=torch.bool, device=self.device)
         self._controlled[:, CONTROLLED] = True
