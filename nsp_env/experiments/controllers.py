@@ -19,10 +19,7 @@ A controller maps (observation, env) to the action, an acceleration in m/s^2 ins
 
 from __future__ import annotations
 
-import importlib
-import os
 import pickle
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
@@ -31,7 +28,7 @@ import numpy as np
 import torch
 
 from nsp_env.errors import ConfigError
-from nsp_env.experiments.drivers import build_driver, is_force_model
+from nsp_env.experiments.drivers import build_driver, is_force_model, user_callable
 from nsp_env.physics.step import compute_forces
 
 #: Built-in controller names (besides ``nsp:``, ``lstm:``, ``sb3:`` and ``module:callable``).
@@ -203,23 +200,6 @@ class CallableController:
         return np.asarray(self.fn(observation, env), dtype=np.float32)
 
 
-def _import_callable(name: str) -> Callable:
-    module, _, attr = name.partition(":")
-    if os.getcwd() not in sys.path:  # as `python -m`: the working directory's modules
-        sys.path.append(os.getcwd())
-    try:
-        obj: Any = importlib.import_module(module)
-    except ImportError as err:
-        raise ValueError(f"cannot import {module!r} for controller {name!r}: {err}") from None
-    for part in attr.split("."):
-        obj = getattr(obj, part, None)
-        if obj is None:
-            raise ValueError(f"{module!r} has no attribute {attr!r} (controller {name!r})")
-    if not callable(obj):
-        raise ValueError(f"controller {name!r} is not callable")
-    return obj
-
-
 def make_controller(name: str) -> Controller:
     """The controller of a name (module docstring); ValueError naming the choices otherwise."""
     if name == "p":
@@ -235,7 +215,7 @@ def make_controller(name: str) -> Controller:
     if is_force_model(name) or name in ("cv", "orca", "lstm") or name.startswith("lstm:"):
         return PolicyController(name)
     if ":" in name:
-        return CallableController(_import_callable(name))
+        return CallableController(user_callable(name, "controller"))
     raise ValueError(
         f"unknown controller {name!r}; choose one of {', '.join(BUILTIN_CONTROLLERS)}, "
         "nsp:<checkpoint>, lstm:<checkpoint>, sb3:<path.zip>, sb3:<algo>:<path.zip> or "

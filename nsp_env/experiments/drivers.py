@@ -21,6 +21,7 @@ import dataclasses
 import importlib
 import os
 import sys
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -57,21 +58,22 @@ def is_force_model(name: str) -> bool:
     return name in FORCE_MODELS or name.startswith("nsp:")
 
 
-def _user_callable(name: str):
-    """``module:callable`` imported (the working directory is searched too, as ``python -m``)."""
+def user_callable(name: str, role: str = "policy") -> Callable:
+    """``module:callable`` imported (the working directory is searched too, as ``python -m``);
+    ``role`` names what it is for in the messages ("policy", "controller")."""
     module, _, attr = name.partition(":")
     if os.getcwd() not in sys.path:
         sys.path.append(os.getcwd())
     try:
         fn = importlib.import_module(module)
     except ImportError as err:
-        raise ValueError(f"cannot import {module!r} for policy {name!r}: {err}") from None
+        raise ValueError(f"cannot import {module!r} for {role} {name!r}: {err}") from None
     for part in attr.split("."):
         fn = getattr(fn, part, None)
         if fn is None:
-            raise ValueError(f"{module!r} has no attribute {attr!r} (policy {name!r})")
+            raise ValueError(f"{module!r} has no attribute {attr!r} ({role} {name!r})")
     if not callable(fn):
-        raise ValueError(f"policy {name!r} is not callable")
+        raise ValueError(f"{role} {name!r} is not callable")
     return fn
 
 
@@ -84,7 +86,7 @@ def predictor_policy(name: str):
     if name == "lstm" or name.startswith("lstm:"):
         return lstm_predictor_policy(name.partition(":")[2] or "lstm_predictor")
     if ":" in name and not is_force_model(name):
-        return PredictorPolicy(_user_callable(name))
+        return PredictorPolicy(user_callable(name))
     raise ValueError(
         f"{name!r} is not a predictor; open-loop scoring takes cv, lstm, lstm:<checkpoint> or "
         "module:callable"
@@ -96,7 +98,7 @@ def check_policy_name(name: str) -> None:
     if name in BUILTIN_POLICIES or name.startswith(("nsp:", "lstm:")):
         return
     if ":" in name:
-        _user_callable(name)
+        user_callable(name)
         return
     raise ValueError(
         f"unknown policy {name!r}; choose one of {', '.join(BUILTIN_POLICIES)}, nsp:<checkpoint>, "
