@@ -336,6 +336,24 @@ def build_neighbours(
     return _sorted_edges([pred, ctx], n_t)
 
 
+def window_neighbours(
+    table: AgentTable, windows: TableWindows, context_radius: float | None = None
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The predicted agents' ``[A, T, 2]`` positions of ``windows`` and their packed neighbours
+    (`build_neighbours`: the window's other predicted agents, then the video's other rows)."""
+    positions = table.xy[windows.agent_rows]
+    neighbours = build_neighbours(
+        table,
+        windows.start_time,
+        windows.agent_window,
+        positions,
+        exclude_window=windows.agent_window,
+        exclude_track=windows.agent_track,
+        context_radius=context_radius,
+    )
+    return positions, neighbours
+
+
 def _sorted_edges(parts: list[dict[str, np.ndarray]], n_t: int) -> dict[str, np.ndarray]:
     out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     key = (out["agent"] * n_t + out["frame"]) * 2 + (~out["is_predicted"]).astype(np.int64)

@@ -19,7 +19,7 @@ from nsp_env.datasets.errors import DatasetError, dataset_root, require_dir
 from nsp_env.datasets.neighbours import (
     AgentTable,
     TableWindows,
-    build_neighbours,
+    window_neighbours,
     windows_from_table,
 )
 from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
@@ -177,17 +177,10 @@ def raw_windows(
             agent_track=win.agent_track[keep_agent],
             agent_rows=win.agent_rows[keep_agent],
         )
-    pos = work.xy[win.agent_rows]
-    nb = None
     if with_neighbours:
-        nb = build_neighbours(
-            work,
-            win.start_time,
-            win.agent_window,
-            pos,
-            exclude_window=win.agent_window,
-            exclude_track=win.agent_track,
-        )
+        pos, nb = window_neighbours(work, win)
+    else:
+        pos, nb = work.xy[win.agent_rows], None
     start_step = win.start_time if steps is None else steps[win.start_time]
     return WindowBatch.from_numpy(
         positions=pos,

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from nsp_env.datasets.errors import DatasetError, dataset_root, require_dir, require_file
-from nsp_env.datasets.neighbours import AgentTable, build_neighbours, windows_from_table
+from nsp_env.datasets.neighbours import AgentTable, window_neighbours, windows_from_table
 from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
 from nsp_env.datasets.windows import PEDESTRIAN, WINDOW_LEN, WindowBatch
 
@@ -119,18 +119,10 @@ def sgan_windows(
     n_steps = int(table.time.max()) + 1 if len(table) else 0
     starts = np.arange(0, max(n_steps - WINDOW_LEN + 1, 0), stride, dtype=np.int64)
     win = windows_from_table(table, starts, WINDOW_LEN, None, min_agents)
-    pos = table.xy[win.agent_rows]
-    nb = None
     if with_neighbours:
-        nb = build_neighbours(
-            table,
-            win.start_time,
-            win.agent_window,
-            pos,
-            exclude_window=win.agent_window,
-            exclude_track=win.agent_track,
-            context_radius=context_radius,
-        )
+        pos, nb = window_neighbours(table, win, context_radius)
+    else:
+        pos, nb = table.xy[win.agent_rows], None
     return WindowBatch.from_numpy(
         positions=pos,
         units="m",

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from nsp_env.datasets.errors import DatasetError, dataset_root, require_dir, require_file
-from nsp_env.datasets.neighbours import AgentTable, build_neighbours, windows_from_table
+from nsp_env.datasets.neighbours import AgentTable, window_neighbours, windows_from_table
 from nsp_env.datasets.textio import check_integer, check_unique_and_ordered, read_table
 from nsp_env.datasets.windows import PEDESTRIAN, WINDOW_LEN, WindowBatch
 
@@ -140,17 +140,10 @@ def trajnet_windows(table: AgentTable, with_neighbours: bool = True) -> WindowBa
     win = windows_from_table(table, starts, WINDOW_LEN, predicted_label=None, min_agents=1)
     # Only keep windows that start where a segment starts (a segment present at all 20 frames of
     # a later window is impossible: segments are exactly 20 frames long).
-    pos = table.xy[win.agent_rows]
-    nb = None
     if with_neighbours:
-        nb = build_neighbours(
-            table,
-            win.start_time,
-            win.agent_window,
-            pos,
-            exclude_window=win.agent_window,
-            exclude_track=win.agent_track,
-        )
+        pos, nb = window_neighbours(table, win)
+    else:
+        pos, nb = table.xy[win.agent_rows], None
     start_time = win.start_time[win.agent_window]
     return WindowBatch.from_numpy(
         positions=pos,

@@ -19,8 +19,9 @@ from nsp_env.scenes.scene import (
     Scene,
     SceneError,
     Terrain,
-    boundary_band,
+    border_entries,
     dataset_dir,
+    reference_image,
 )
 
 # Raw label values of the oracle maps after thresholding (any value > 0 counts as walkable).
@@ -151,16 +152,8 @@ def load_eth_ucy_scene(name: str, root: str | os.PathLike | None = None) -> Scen
 
     walkable = labels == ETH_WALKABLE
     band_px = max(1, round(ETH_UCY_ENTRY_BAND_M / mpp))
-    entries = walkable & boundary_band(labels.shape, band_px)
-    if not entries.any():
-        entries = walkable
-
-    background = None
-    ref_path = base / "reference" / f"{scene}.png"
-    if ref_path.is_file():
-        image = cv2.imread(str(ref_path), cv2.IMREAD_COLOR)
-        if image is not None and image.shape[:2] == labels.shape:
-            background = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    entries = border_entries(walkable, band_px)
+    background = reference_image(base / "reference" / f"{scene}.png", labels.shape)
 
     return Scene(
         name=f"eth_ucy/{scene}",

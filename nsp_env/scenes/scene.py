@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from enum import IntEnum
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from nsp_env.errors import NSPEnvError
@@ -215,6 +216,24 @@ def boundary_band(shape: tuple[int, int], width_px: int) -> np.ndarray:
     band[:k, :] = band[-k:, :] = True
     band[:, :k] = band[:, -k:] = True
     return band
+
+
+def border_entries(walkable: np.ndarray, band_px: int) -> np.ndarray:
+    """Where pedestrians enter and leave a dataset map: its walkable cells within ``band_px`` of
+    the border, or all walkable cells when none touch the border (an enclosed scene)."""
+    entries = walkable & boundary_band(walkable.shape, band_px)
+    return entries if entries.any() else walkable
+
+
+def reference_image(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """The scene's photograph as ``[H, W, 3]`` RGB for rendering, or None when the file is
+    missing, unreadable or of another size than the label map (the render then draws labels)."""
+    if not path.is_file():
+        return None
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None or image.shape[:2] != tuple(shape):
+        return None
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def dataset_dir(root: str | os.PathLike | None, subdir: str) -> Path:

@@ -23,8 +23,9 @@ from nsp_env.scenes.scene import (
     Scene,
     SceneError,
     Terrain,
-    boundary_band,
+    border_entries,
     dataset_dir,
+    reference_image,
 )
 
 # Raw label values of the SDD masks (data README); the roles are certain, the names read off images.
@@ -158,16 +159,8 @@ def load_sdd_scene(name: str, root: str | os.PathLike | None = None) -> Scene:
     labels = _read_mask(mask_path)
 
     walkable = np.isin(labels, [v for v, s in SDD_LABELS.items() if s.terrain != Terrain.OBSTACLE])
-    entries = walkable & boundary_band(labels.shape, SDD_ENTRY_BAND_PX)
-    if not entries.any():
-        entries = walkable
-
-    background = None
-    ref_path = sdd / "reference" / f"{name}.jpg"
-    if ref_path.is_file():
-        image = cv2.imread(str(ref_path), cv2.IMREAD_COLOR)
-        if image is not None and image.shape[:2] == labels.shape:
-            background = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    entries = border_entries(walkable, SDD_ENTRY_BAND_PX)
+    background = reference_image(sdd / "reference" / f"{name}.jpg", labels.shape)
 
     return Scene(
         name=f"sdd/{name}",
