@@ -222,8 +222,10 @@ def test_straight_mode_samples_as_before():
     assert sim.routes is None and sim.spawner.sight and sim.spawner.anywhere_cells is None
 
 
-@pytest.mark.parametrize("name", ["sdd/deathCircle_0", "sdd/hyang_3"])
+@pytest.mark.parametrize("name", ["sdd/deathCircle_0", "sdd/hyang_3", "sdd/bookstore_5"])
 def test_small_border_band_still_holds_a_hundred(data_root, name):
+    """bookstore_5: the border band fails even the area bound (`check_capacity`); the crowd
+    starts anywhere reachable instead of raising SpawnError."""
     from nsp_env.scenes import load_scene
 
     scene = load_scene(name, root=data_root)

@@ -156,13 +156,22 @@ class SpawnSampler:
             else:
                 pair_sep = sep
                 separation_px = float(sep.max())  # the largest pair threshold
-        check_capacity(self.scene, n_agents, separation_px if pair_sep is None else pair_sep)
+        fallback = self.anywhere_cells is not None and len(self.anywhere_cells) > len(
+            self.spawn_cells
+        )
+        try:
+            check_capacity(self.scene, n_agents, separation_px if pair_sep is None else pair_sep)
+            crowd_fits = True
+        except SpawnError:
+            if not fallback:
+                raise
+            crowd_fits = False  # the border band cannot hold it; anywhere reachable may
         separation_px = float(separation_px)
         regions = [self.spawn_cells]
-        if self.anywhere_cells is not None and len(self.anywhere_cells) > len(self.spawn_cells):
+        if fallback:
             # Random sequential placement jams near 55 % cover; below about 4 cells per
             # (separation)^2 per agent the region cannot hold the crowd: start anywhere reachable.
-            if len(self.spawn_cells) < 4 * n_agents * separation_px**2:
+            if not crowd_fits or len(self.spawn_cells) < 4 * n_agents * separation_px**2:
                 regions = [self.anywhere_cells]
             else:
                 regions.append(self.anywhere_cells)
