@@ -1,0 +1,1 @@
+"""Evaluation on the ETH/UCY and SDD test sets: best-of-K metrics, scoring, per-scene reports."""

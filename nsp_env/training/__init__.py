@@ -1,0 +1,1 @@
+"""Learning NSP-SFM and the trajectory predictors from recorded data (stages, pipeline, export)."""
