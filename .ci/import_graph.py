@@ -1,7 +1,9 @@
 """Print the import graph's cycles and layer violations of nsp_env/ and policies/ (stdlib only).
 
 Every ``import`` / ``from ... import`` counts, wherever it sits (inside functions too, as
-import-linter counts them). Usage: ``python .ci/import_graph.py [--edges]`` from the repo root.
+import-linter counts them), except those under ``if TYPE_CHECKING:``. The layers are those of
+pyproject.toml's import-linter contract. Usage, from the repo root:
+``python .ci/import_graph.py [--edges]``.
 """
 
 from __future__ import annotations
@@ -10,15 +12,16 @@ import ast
 import sys
 from pathlib import Path
 
+import tomllib
+
 ROOTS = ("nsp_env", "policies")
-# The intended layers, highest first (the import-linter contract in pyproject.toml).
-LAYERS = [
-    ["policies", "nsp_env.cli"],
-    ["nsp_env.experiments"],
-    ["nsp_env.env"],
-    ["nsp_env.models"],
-    ["nsp_env.physics", "nsp_env.scenes", "nsp_env.datasets"],
-]
+
+
+def contract_layers(root: Path) -> list[list[str]]:
+    """The layers of pyproject.toml's import-linter contract, highest first."""
+    config = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["importlinter"]
+    (layers,) = [c["layers"] for c in config["contracts"] if c["type"] == "layers"]
+    return [[m.strip() for m in layer.split("|")] for layer in layers]
 
 
 def modules(root: Path) -> dict[str, Path]:
@@ -38,7 +41,12 @@ def imports(name: str, path: Path, known: dict[str, Path]) -> set[str]:
     is_pkg = path.name == "__init__.py"
     package = name if is_pkg else name.rpartition(".")[0]
     out = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    tree = ast.parse(path.read_text(), str(path))
+    # Imports under ``if TYPE_CHECKING:`` only serve annotations (the contract ignores them too).
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and ast.unparse(node.test).endswith("TYPE_CHECKING"):
+            node.body = []
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -111,8 +119,8 @@ def package_of(module: str) -> str:
     return ".".join(parts[:2]) if parts[0] == "nsp_env" else parts[0]
 
 
-def layer_of(module: str) -> int | None:
-    for rank, layer in enumerate(LAYERS):
+def layer_of(module: str, layers: list[list[str]]) -> int | None:
+    for rank, layer in enumerate(layers):
         if any(module == p or module.startswith(p + ".") for p in layer):
             return rank
     return None
@@ -141,11 +149,12 @@ def main() -> int:
     for comp in package_cycles:
         print("  " + " <-> ".join(comp))
     print(f"  ({len(package_cycles)})")
-    print("# upward imports (against LAYERS, highest first)")
+    print("# upward imports (against the layers of pyproject.toml)")
+    layers = contract_layers(root)
     upward = 0
     for m in sorted(graph):
         for t in sorted(graph[m]):
-            a, b = layer_of(m), layer_of(t)
+            a, b = layer_of(m, layers), layer_of(t, layers)
             if a is not None and b is not None and b < a:
                 print(f"  {m} -> {t}")
                 upward += 1

@@ -1,24 +1,10 @@
 """The policy protocol: whatever drives pedestrians, batched over environments and agents.
 
-A policy is reset for a set of agent slots and then, every step, returns accelerations for all
-slots at once (``[B, N, 2]`` px/s^2; rows outside its slots are ignored). A reset at step 0 (from
-``sim.reset``) starts a new episode and clears the policy's memory of every slot; a reset later in
-an episode restarts only the given slots (agents that appear), the others keep their memory. It
-reads the simulator (state, scene, configuration) but never mutates it; per-agent memory
-(recurrent state, histories) is kept in tensors indexed by slot, so it follows agents as they
-appear and leave. All randomness comes from the generator handed to ``reset`` (the environment's
-own).
+The protocol (`Policy`: ``reset`` and ``act`` over agent slots) and its optional extras
+(`ForceModel`, `SupportsAlpha`, `SupportsWarmStart`) live beside the simulator that consumes them,
+in `nsp_env.env.driver`, which states the contract; they are re-exported here.
 
-Optional extras a policy may have (the simulator and the helpers here look for them):
-
-* ``parameter_source``: the policy is a force model (`ForceModelPolicy`); as a background policy
-  its source becomes the simulator's crowd model and the forces are computed once per step.
-* ``alpha(sim) -> [B, N, 2] | None``: a stochastic position term (px) the simulator adds to the
-  policy's agents after integration (NSP's CVAE).
-* ``warm_start(sim, histories [B, N, L, 2])``: start per-agent memory from real observed frames
-  instead of the synthetic straight-line history used at ``reset`` (see `reset_from_histories`).
-
-This module holds the protocol, the force-model policies (`ForceModelPolicy`, `SocialForcePolicy`),
+This module holds the force-model policies (`ForceModelPolicy`, `SocialForcePolicy`),
 `ConstantVelocityPolicy`, `MixedPolicy` and the shared helpers; the other policies live in
 `policies.nsp`, `policies.orca`, `policies.replay` and `policies.predictor`.
 """
@@ -26,30 +12,21 @@ This module holds the protocol, the force-model policies (`ForceModelPolicy`, `S
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from nsp_env.env.driver import ForceModel as ForceModel  # re-exported: the protocols' old home
+from nsp_env.env.driver import Policy as Policy
+from nsp_env.env.driver import SupportsAlpha, SupportsWarmStart
+from nsp_env.env.driver import WarmStartSource as WarmStartSource
 from nsp_env.env.simulator import CrowdSimulator, expand_histories
 from nsp_env.errors import ConfigError
 from nsp_env.models.crowd_model import straight_history
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, FixedParameters, ParameterSource
 from nsp_env.physics.step import compute_forces
-
-
-@runtime_checkable
-class Policy(Protocol):
-    """Batched driver of pedestrians."""
-
-    def reset(self, sim: CrowdSimulator, agents: Tensor, generator: torch.Generator) -> None:
-        """(Re)start the slots in ``agents`` (``[B, N]`` bool) of ``sim``'s current state."""
-        ...
-
-    def act(self, sim: CrowdSimulator, agents: Tensor) -> Tensor:
-        """``[B, N, 2]`` accelerations, px/s^2, for the slots in ``agents``."""
-        ...
 
 
 class ForceModelPolicy:
@@ -220,7 +197,7 @@ def reset_from_histories(
     for policy in policies:
         if policy is sim.background_policy:
             continue
-        if hasattr(policy, "warm_start"):
+        if isinstance(policy, SupportsWarmStart):
             policy.warm_start(sim, h)
         else:
             policy.reset(sim, sim.state.alive.clone(), sim.generator)
@@ -285,8 +262,7 @@ class MixedPolicy:
     def alpha(self, sim: CrowdSimulator) -> Tensor | None:
         total = None
         for mask, policy in self._members(sim):
-            fn = getattr(policy, "alpha", None)
-            value = fn(sim) if fn is not None else None
+            value = policy.alpha(sim) if isinstance(policy, SupportsAlpha) else None
             if value is not None:
                 value = torch.where(mask[..., None], value, 0.0)
                 total = value if total is None else total + value
@@ -294,7 +270,7 @@ class MixedPolicy:
 
     def warm_start(self, sim: CrowdSimulator, histories: Tensor) -> None:
         for mask, policy in self._members(sim):
-            if hasattr(policy, "warm_start"):
+            if isinstance(policy, SupportsWarmStart):
                 policy.warm_start(sim, histories)
             else:
                 policy.reset(sim, sim.state.alive & mask, sim.generator)

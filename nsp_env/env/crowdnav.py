@@ -54,7 +54,6 @@ Randomness
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 import multiprocessing
 from collections.abc import Mapping
@@ -67,6 +66,7 @@ import torch
 from nsp_env.crowd_models import default_crowd_model
 from nsp_env.env.checks import check_count, check_keywords, check_options, check_seed
 from nsp_env.env.config import CrowdConfig
+from nsp_env.env.driver import Policy
 from nsp_env.env.observation import controlled_observations, from_frame, goal_frame
 from nsp_env.env.parallel_env import ActionError, as_action
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
@@ -150,10 +150,6 @@ def default_background_policy() -> str:
     return default_crowd_model()
 
 
-def _simulator_accepts(name: str) -> bool:
-    return name in inspect.signature(CrowdSimulator.__init__).parameters
-
-
 def _crowd_arguments(background_policy: Any, scene: Scene, config: CrowdConfig) -> dict:
     """Keyword arguments of `CrowdSimulator` that make the background follow ``policy``."""
     from nsp_env.crowd_models import make_crowd_model
@@ -163,21 +159,8 @@ def _crowd_arguments(background_policy: Any, scene: Scene, config: CrowdConfig) 
         return {"crowd_model": source, "force_config": force_config}
     if isinstance(background_policy, ParameterSource):
         return {"crowd_model": background_policy}
-    if callable(getattr(background_policy, "act", None)) and callable(
-        getattr(background_policy, "reset", None)
-    ):
-        if _simulator_accepts("background_policy"):
-            return {"background_policy": background_policy}
-        # Older simulators: a force-model policy (ForceModelPolicy, SocialForcePolicy) is its
-        # parameter source.
-        source = getattr(background_policy, "parameter_source", None)
-        if isinstance(source, ParameterSource):
-            return {"crowd_model": source}
-        raise TypeError(
-            "this CrowdSimulator cannot run a general Policy object as the background crowd; "
-            "pass a crowd model name ('nsp', 'sf25', 'sf50', 'nsp:<checkpoint>'), a "
-            "ParameterSource, or a ForceModelPolicy"
-        )
+    if isinstance(background_policy, Policy):
+        return {"background_policy": background_policy}
     raise TypeError(
         "background_policy must be a crowd model name ('nsp', 'sf25', 'sf50', "
         "'nsp:<checkpoint>'), a ParameterSource or a policies.Policy, got "

@@ -62,7 +62,7 @@ from nsp_env.physics.parameters import ParameterSource
 from nsp_env.scenes import Scene, load_scene
 
 if TYPE_CHECKING:
-    from policies.base import Policy
+    from nsp_env.env.driver import Policy
 
 RESET_OPTIONS = ("positions_px", "goals_px", "velocities_px", "histories_px")
 STATE_FEATURES = 7  # x, y, vx, vy, goal x, goal y, alive
@@ -139,7 +139,7 @@ class CrowdEnv(ParallelEnv):
             if none is shipped.
         render_mode: None, "rgb_array" or "human".
         data_root: dataset folder for dataset scenes (else NSP_DATA / ../shared/data).
-        background_policy: a `policies.base.Policy` for the background agents, e.g.
+        background_policy: a `nsp_env.env.driver.Policy` for the background agents, e.g.
             ``NSPPolicy.from_checkpoint("sdd")``, ``ORCAPolicy()`` or a ``ReplayPolicy``
             (see `CrowdSimulator` and docs/policies.md). A force-model policy replaces
             ``crowd_model``.

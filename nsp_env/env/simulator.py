@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import warnings
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -25,6 +24,13 @@ from nsp_env.env.checks import (
     check_speeds,
 )
 from nsp_env.env.config import CrowdConfig
+from nsp_env.env.driver import (
+    Policy,
+    SupportsAlpha,
+    SupportsWarmStart,
+    WarmStartSource,
+    force_model_source,
+)
 from nsp_env.env.observation import RayCaster, build_observations, observation_size
 from nsp_env.env.spawning import SpawnSampler
 from nsp_env.env.threads import pinned_when_deterministic
@@ -41,9 +47,6 @@ from nsp_env.routes.planner import RoutePlanner
 from nsp_env.routes.stuck import StuckDetector
 from nsp_env.scenes.scene import Scene
 from nsp_env.task import navigation_reward, reached_goal
-
-if TYPE_CHECKING:  # policies.base imports this module; the protocol is only needed for types
-    from policies.base import Policy
 
 
 def limit_speed(
@@ -130,7 +133,7 @@ class CrowdSimulator:
             k_nj 25, k_env 65) when None.
         force_config: hyperparameters of the forces; the scene's column of spec table 9.6 when None.
         device: torch device of all tensors.
-        background_policy: optional `policies.base.Policy` that drives the background agents
+        background_policy: optional `nsp_env.env.driver.Policy` that drives the background agents
             (those ``step`` is not given a ``control`` for). A policy with a ``parameter_source``
             (`policies.base.ForceModelPolicy`: social force, NSP) is the fast path: its source
             becomes ``crowd_model`` and the forces are computed once per step, inside the
@@ -183,17 +186,15 @@ class CrowdSimulator:
                 f"force_config.dt = {self.force_config.dt} s differs from config.dt = "
                 f"{self.config.dt} s; set both to the same time step"
             )
-        if background_policy is not None and not (
-            callable(getattr(background_policy, "act", None))
-            and callable(getattr(background_policy, "reset", None))
-        ):
+        if background_policy is not None and not isinstance(background_policy, Policy):
             raise TypeError(
                 f"background_policy must be a policy with reset(sim, agents, generator) and "
-                f"act(sim, agents) (policies.base.Policy), got {type(background_policy).__name__}; "
+                f"act(sim, agents) (nsp_env.env.driver.Policy), got "
+                f"{type(background_policy).__name__}; "
                 "pass a ParameterSource as crowd_model instead"
             )
         self.background_policy = background_policy
-        source = getattr(background_policy, "parameter_source", None)
+        source = force_model_source(background_policy)
         self._background_fast = source is not None
         if source is not None:
             if crowd_model is not None and crowd_model is not source:
@@ -490,10 +491,10 @@ class CrowdSimulator:
         crowd model."""
         warmed = None
         policy = self.background_policy
-        if policy is not None and hasattr(policy, "warm_start"):
+        if isinstance(policy, SupportsWarmStart):
             policy.warm_start(self, histories)
-            warmed = getattr(policy, "parameter_source", None)
-        if warmed is not self.crowd_model and hasattr(self.crowd_model, "warm_start"):
+            warmed = force_model_source(policy)
+        if warmed is not self.crowd_model and isinstance(self.crowd_model, WarmStartSource):
             self.crowd_model.warm_start(histories.reshape(-1, *histories.shape[2:]), self.state)
 
     def _given_histories(self, value: Tensor | np.ndarray | None) -> Tensor | None:
@@ -748,9 +749,8 @@ class CrowdSimulator:
                 actions if control is None else torch.where(exposed[..., None], control, actions)
             )
             controlled = None  # every live agent now follows `control`
-        alpha_fn = getattr(policy, "alpha", None)
-        if alpha_fn is not None:
-            extra = alpha_fn(self)
+        if isinstance(policy, SupportsAlpha):
+            extra = policy.alpha(self)
             if extra is not None:
                 extra = torch.where(background[..., None], extra, 0.0)
                 alpha = extra if alpha is None else alpha + extra
