@@ -16,15 +16,9 @@ from safetensors.torch import load_file, save_file
 
 import nsp_env.goals.training as goal_training
 from nsp_env.datasets.windows import WindowBatch
-from nsp_env.goals.checkpoint import SCHEMA_VERSION
+from nsp_env.goals.checkpoint import SCHEMA_VERSION, load_endpoint_cvae, save_endpoint_cvae
 from nsp_env.goals.condense import CANDIDATE_FACTOR
-from nsp_env.goals.endpoint_cvae import (
-    FORMAT,
-    EndpointCVAE,
-    EndpointCVAEConfig,
-    load_endpoint_cvae,
-    save_endpoint_cvae,
-)
+from nsp_env.goals.endpoint_cvae import FORMAT, EndpointCVAE, EndpointCVAEConfig
 from nsp_env.goals.sampler import (
     GoalSampler,
     best_of_k_goal_error,

@@ -4,7 +4,8 @@
 ``nsp-env train --stage goals``.
 """
 
-from nsp_env.goals.endpoint_cvae import EndpointCVAE, EndpointCVAEConfig, load_endpoint_cvae
+from nsp_env.goals.checkpoint import load_endpoint_cvae
+from nsp_env.goals.endpoint_cvae import EndpointCVAE, EndpointCVAEConfig
 from nsp_env.goals.sampler import GoalSampler, best_of_k_goal_error
 
 __all__ = [

@@ -90,3 +90,17 @@ def load_goal_sampler(
         raise CheckpointError(f"{path}: weights do not match its config: {mismatch}")
     model.load_state_dict(tensors, strict=True)
     return model.eval(), json.loads(meta.get("card", "{}"))
+
+
+def save_endpoint_cvae(
+    path: str | os.PathLike, model: endpoint_cvae.EndpointCVAE, card: dict[str, Any] | None = None
+) -> Path:
+    """Weights, config and model card in one safetensors file, written atomically."""
+    return save_goal_sampler(path, model, card)
+
+
+def load_endpoint_cvae(
+    path: str | os.PathLike,
+) -> tuple[endpoint_cvae.EndpointCVAE, dict[str, Any]]:
+    """(model in eval mode, model card). Raises `CheckpointError` naming the problem."""
+    return load_goal_sampler(path, expected_format=endpoint_cvae.FORMAT)

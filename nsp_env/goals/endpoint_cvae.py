@@ -20,9 +20,6 @@ terrain look the same size on maps drawn at different scales (ETH/UCY: 0.020-0.0
 from __future__ import annotations
 
 import dataclasses
-import os
-from pathlib import Path
-from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -199,18 +196,3 @@ class EndpointCVAE(nn.Module):
             cfg.kmeans_iters,
         )
 
-
-def save_endpoint_cvae(
-    path: str | os.PathLike, model: EndpointCVAE, card: dict[str, Any] | None = None
-) -> Path:
-    """Weights, config and model card in one safetensors file, written atomically."""
-    from nsp_env.goals.checkpoint import save_goal_sampler
-
-    return save_goal_sampler(path, model, card)
-
-
-def load_endpoint_cvae(path: str | os.PathLike) -> tuple[EndpointCVAE, dict[str, Any]]:
-    """(model in eval mode, model card). Raises `CheckpointError` naming the problem."""
-    from nsp_env.goals.checkpoint import load_goal_sampler
-
-    return load_goal_sampler(path, expected_format=FORMAT)
