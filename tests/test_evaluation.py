@@ -153,8 +153,7 @@ def test_table_compares_paper_rate_with_ground_truth_in_each_grouping() -> None:
 # -- ETH/UCY in metres ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def zara1(data_root: Path):
-    from nsp_env.evaluation.eth_ucy import load_eth_ucy_test
-    from nsp_env.training.data import first_windows
+    from nsp_env.training.data import first_windows, load_eth_ucy_test
 
     batch, fields = load_eth_ucy_test("zara1", data_root)
     return first_windows(batch, 60), fields

@@ -211,9 +211,9 @@ def test_shipped_sdd_checkpoint_reproduces_its_model_card(sdd_test, name: str) -
 def test_shipped_eth_ucy_checkpoints_reproduce_their_model_cards(fold: str, data_root) -> None:
     """Each fold's card: spec 9.6 hyperparameters of that fold, and its golden subset (first
     test windows, ground-truth goal, deterministic NSP-SFM, metres) recomputed from the file."""
-    from nsp_env.evaluation.eth_ucy import evaluate_eth_ucy, load_eth_ucy_test
+    from nsp_env.evaluation.eth_ucy import evaluate_eth_ucy
     from nsp_env.models.registry import resolve_checkpoint
-    from nsp_env.training.data import first_windows
+    from nsp_env.training.data import first_windows, load_eth_ucy_test
 
     model, cvae, card = load_nsp(resolve_checkpoint(f"eth_ucy_{fold}"))
     assert card["name"] == f"eth_ucy_{fold}" and card["fold"] == fold
@@ -261,9 +261,10 @@ def test_shipped_eth_ucy_goal_sampler_reproduces_its_model_card(data_root, fold)
     (zara2). The kernels round float32 differently; k-means and the move to the nearest walkable
     candidate are discrete steps that turn those last-bit differences into different goals for
     a few pedestrians. On one machine the goals are bitwise reproducible (checked here)."""
-    from nsp_env.evaluation.eth_ucy import load_eth_ucy_test, pixels_to_metres
+    from nsp_env.evaluation.eth_ucy import pixels_to_metres
     from nsp_env.goals import GoalSampler, best_of_k_goal_error
     from nsp_env.goals.training import VALIDATION_SEED, protocol_goals, scenes_of
+    from nsp_env.training.data import load_eth_ucy_test
 
     batch, _ = load_eth_ucy_test(fold)
     sampler = GoalSampler.from_checkpoint(

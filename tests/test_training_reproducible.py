@@ -18,6 +18,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+import nsp_env.runs as runs
 import nsp_env.training.pipeline as pipeline
 import nsp_env.training.trainer as trainer
 from nsp_env.datasets.windows import WindowBatch
@@ -158,12 +159,16 @@ def test_wall_clock_continues_after_a_resume(tmp_path, toy_data, monkeypatch) ->
             raise Killed
 
     with monkeypatch.context() as m:
-        m.setattr(trainer, "time", FakeClock(1000.0))
+        clock = FakeClock(1000.0)  # the stage's clock and budget_spent's, one sequence as before
+        m.setattr(trainer, "time", clock)
+        m.setattr(runs, "time", clock)
         m.setattr(trainer, "save_last_state", dies_after_one_epoch)
         with pytest.raises(Killed):
             pipeline.run_training(out, stage="goal", epochs=3, batch_agents=12, resume=False)
     with monkeypatch.context() as m:
-        m.setattr(trainer, "time", FakeClock(5.0))  # a new process: another clock origin
+        clock = FakeClock(5.0)  # a new process: another clock origin
+        m.setattr(trainer, "time", clock)
+        m.setattr(runs, "time", clock)
         pipeline.run_training(out, stage="goal", epochs=3, batch_agents=12, resume=True)
     with open(out / "goal" / "log.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -201,7 +206,7 @@ def test_resumed_wall_clock_of_older_checkpoints_comes_from_the_log(tmp_path) ->
     """A last.pt written before it held the wall time: the last kept log row's wall_s."""
     log = tmp_path / "log.csv"
     for epoch, wall in ((0, 12.5), (1, 30.0)):
-        trainer.append_csv_row(log, {"epoch": epoch, "wall_s": wall})
-    assert trainer.resumed_wall_s({"epoch": 1}, log) == 30.0
-    assert trainer.resumed_wall_s({"epoch": 1, "wall_s": 31.25}, log) == 31.25
-    assert trainer.resumed_wall_s(None, log) == 0.0  # a fresh run
+        runs.append_csv_row(log, {"epoch": epoch, "wall_s": wall})
+    assert runs.resumed_wall_s({"epoch": 1}, log) == 30.0
+    assert runs.resumed_wall_s({"epoch": 1, "wall_s": 31.25}, log) == 31.25
+    assert runs.resumed_wall_s(None, log) == 0.0  # a fresh run

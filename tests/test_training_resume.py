@@ -12,6 +12,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+import nsp_env.runs as runs
 import nsp_env.training.cvae_stage as cvae_stage
 import nsp_env.training.trainer as trainer
 from nsp_env.datasets.windows import WindowBatch
@@ -114,16 +115,19 @@ def unbroken_goal(tmp_path_factory, data) -> Path:
 # 24 agents in batches of <= 7 agents (whole windows of 3): 4 batches per epoch; call 6 is in
 # the middle of epoch 2. Killing atomic_write's 2nd call dies after epoch 2's CSV row and best
 # checkpoint but before its last.pt, so the resumed run redoes (and must not re-log) epoch 2.
+# (atomic_write as nsp_env.runs, which writes last.pt, sees it.)
 @pytest.mark.parametrize(
-    ("target", "call"), [("rollout_windows", 6), ("atomic_write", 2)], ids=["mid_epoch", "pre_last"]
+    ("module", "target", "call"),
+    [(trainer, "rollout_windows", 6), (runs, "atomic_write", 2)],
+    ids=["mid_epoch", "pre_last"],
 )
 def test_goal_stage_resume_is_bitwise(
-    tmp_path, monkeypatch, data, unbroken_goal, target: str, call: int
+    tmp_path, monkeypatch, data, unbroken_goal, module, target: str, call: int
 ) -> None:
     train, val, fields = data
     out = tmp_path / "goal"
     with monkeypatch.context() as m:
-        kill_on_call(m, trainer, target, call)
+        kill_on_call(m, module, target, call)
         with pytest.raises(Killed):
             train_stage(new_model(0), train, val, fields, stage_config(), out, resume=True)
     assert (out / "last.pt").exists() and (out / "log.csv").exists()
@@ -147,21 +151,21 @@ def test_cvae_stage_resume_is_bitwise(tmp_path, monkeypatch, data) -> None:
     """The CVAE's training noise comes from torch's global RNG: last.pt must carry its state."""
     train, val, fields = data
     splits = {"train": (train, fields), "val": (val, fields)}
-    runs = {}
+    folders = {}
     for name in ("unbroken", "resumed"):
         out = tmp_path / name
         save_nsp(out / "collision" / "best.safetensors", new_model(0))
-        runs[name] = out
+        folders[name] = out
     kwargs = {"epochs": EPOCHS, "seed": 0, "batch_size": 64}
-    cvae_stage.train_cvae(runs["unbroken"], splits, **kwargs)
+    cvae_stage.train_cvae(folders["unbroken"], splits, **kwargs)
     # 24 agents x 12 steps = 288 samples: 5 batches + 1 validation = 6 loss calls per epoch.
     with monkeypatch.context() as m:
         kill_on_call(m, cvae_stage, "_loss", 6 + 3)  # mid epoch 2
         with pytest.raises(Killed):
-            cvae_stage.train_cvae(runs["resumed"], splits, **kwargs)
+            cvae_stage.train_cvae(folders["resumed"], splits, **kwargs)
     torch.manual_seed(777)
-    cvae_stage.train_cvae(runs["resumed"], splits, **kwargs)
-    assert_same_run(runs["unbroken"] / "cvae", runs["resumed"] / "cvae", "cvae")
+    cvae_stage.train_cvae(folders["resumed"], splits, **kwargs)
+    assert_same_run(folders["unbroken"] / "cvae", folders["resumed"] / "cvae", "cvae")
 
 
 # -- atomic writes -------------------------------------------------------------------------------
@@ -185,10 +189,10 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path) -> None:
 def test_truncate_csv_log_drops_redone_and_torn_rows(tmp_path) -> None:
     log = tmp_path / "log.csv"
     for e in range(4):
-        trainer.append_csv_row(log, {"epoch": e, "loss": 1.0 / (e + 1)})
+        runs.append_csv_row(log, {"epoch": e, "loss": 1.0 / (e + 1)})
     with open(log, "a") as f:
         f.write("4,0.2")  # a row torn by a crash (no newline, complete fields though)
-    trainer.truncate_csv_log(log, 2)
+    runs.truncate_csv_log(log, 2)
     assert [r["epoch"] for r in read_log(log)] == ["0", "1"]
-    trainer.truncate_csv_log(log, 0)
+    runs.truncate_csv_log(log, 0)
     assert not log.exists()

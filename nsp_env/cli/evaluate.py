@@ -283,10 +283,10 @@ def _evaluate_eth_ucy(args: argparse.Namespace, folds: list[str], checkpoints: d
         average_over_folds,
         evaluate_eth_ucy,
         format_eth_ucy_table,
-        load_eth_ucy_test,
         paper_note,
     )
     from nsp_env.evaluation.scoring import format_table
+    from nsp_env.training.data import load_eth_ucy_test
 
     per_fold, report = {}, {}
     for fold in folds:

@@ -24,8 +24,6 @@ from nsp_env.datasets.sgan import (
     SGAN_FOLDS,
     TEST_SCENE_FOLD,
     load_homography,
-    load_sgan,
-    sgan_to_pixels,
 )
 from nsp_env.datasets.windows import WindowBatch
 from nsp_env.evaluation.scoring import Collision, Row, Scoring, evaluate_methods, format_table
@@ -135,19 +133,6 @@ def metre_scoring(
         paper,
         paper_col,
     )
-
-
-def load_eth_ucy_test(fold: str, root: str | os.PathLike | None = None) -> tuple[WindowBatch, dict]:
-    """(test windows in map pixels, obstacle fields) of one fold, as `load_eth_ucy`'s "test"
-    split (stride 1, the same context radius) without loading the training splits."""
-    from nsp_env.training.data import ETH_UCY_CONTEXT_RADIUS_M, scene_fields
-
-    if fold not in SGAN_FOLDS:
-        raise ValueError(f"unknown ETH/UCY fold {fold!r}; choose one of {', '.join(SGAN_FOLDS)}")
-    metres = load_sgan(root, fold, "test", stride=1, context_radius=ETH_UCY_CONTEXT_RADIUS_M)
-    batch = sgan_to_pixels(metres, root)
-    del metres
-    return batch, scene_fields(batch, "eth_ucy", root)
 
 
 @torch.no_grad()
@@ -272,7 +257,6 @@ __all__ = [
     "eth_ucy_title",
     "fold_of",
     "format_eth_ucy_table",
-    "load_eth_ucy_test",
     "metre_scoring",
     "paper_note",
     "pixels_to_metres",

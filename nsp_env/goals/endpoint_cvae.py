@@ -195,4 +195,3 @@ class EndpointCVAE(nn.Module):
             walkable_only,
             cfg.kmeans_iters,
         )
-

@@ -27,9 +27,7 @@ from nsp_env.goals.checkpoint import load_goal_sampler, save_goal_sampler
 from nsp_env.goals.endpoint_cvae import EndpointCVAE, EndpointCVAEConfig
 from nsp_env.goals.sampler import GoalSampler, best_of_k_goal_error
 from nsp_env.goals.unet import GoalUNet, GoalUNetConfig
-from nsp_env.scenes import load_scene
-from nsp_env.scenes.scene import Scene
-from nsp_env.training.trainer import (
+from nsp_env.runs import (
     budget_spent,
     log_epoch,
     resume_state,
@@ -37,6 +35,8 @@ from nsp_env.training.trainer import (
     save_last_state,
     truncate_csv_log,
 )
+from nsp_env.scenes import load_scene
+from nsp_env.scenes.scene import Scene
 
 #: z standard deviations tried on validation after training.
 SIGMA_GRID = (0.6, 0.8, 1.0, 1.3, 1.6, 2.0, 2.5, 3.0)

@@ -29,7 +29,7 @@ import torch
 from nsp_env.datasets.windows import OBS_LEN, PEDESTRIAN, WindowBatch, finite_difference_velocity
 from nsp_env.models.networks import NSPModel
 from nsp_env.models.window_rollout import Forces, rollout_windows
-from nsp_env.training.trainer import scene_distances
+from nsp_env.training.data import scene_distances
 
 #: Forces in a crossing window: free space, so no F_env.
 CROSSING_FORCES = Forces(collision=True, environment=False)

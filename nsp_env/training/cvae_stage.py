@@ -25,7 +25,7 @@ from nsp_env.models.checkpoint import load_nsp, save_nsp
 from nsp_env.models.cvae import AlphaCVAE
 from nsp_env.models.networks import NSPModel
 from nsp_env.models.window_rollout import rollout_windows
-from nsp_env.training.trainer import (
+from nsp_env.runs import (
     budget_spent,
     log_epoch,
     resume_state,

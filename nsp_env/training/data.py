@@ -88,6 +88,17 @@ def load_eth_ucy(
     return out
 
 
+def load_eth_ucy_test(fold: str, root: str | os.PathLike | None = None) -> tuple[WindowBatch, dict]:
+    """(test windows in map pixels, obstacle fields) of one fold, as `load_eth_ucy`'s "test"
+    split (stride 1, the same context radius) without loading the training splits."""
+    if fold not in SGAN_FOLDS:
+        raise ValueError(f"unknown ETH/UCY fold {fold!r}; choose one of {', '.join(SGAN_FOLDS)}")
+    metres = load_sgan(root, fold, "test", stride=1, context_radius=ETH_UCY_CONTEXT_RADIUS_M)
+    batch = sgan_to_pixels(metres, root)
+    del metres
+    return batch, scene_fields(batch, "eth_ucy", root)
+
+
 def load_training_data(
     dataset: str, fold: str | None = None, root: str | os.PathLike | None = None
 ) -> dict[str, tuple[WindowBatch, dict]]:
@@ -115,3 +126,11 @@ def collision_distances(
         n: ETH_UCY_COLLISION_DISTANCE_M / load_scene(f"eth_ucy/{n}", root=root).metres_per_pixel
         for n in names
     }
+
+
+def scene_distances(collision_distance: dict[str, float], batch: WindowBatch) -> torch.Tensor:
+    """2r per ``batch.scene_names`` entry, from a scene name -> 2r mapping (px)."""
+    missing = sorted(set(batch.scene_names) - set(collision_distance))
+    if missing:
+        raise ValueError(f"collision_distance lacks the scenes {missing}")
+    return torch.tensor([collision_distance[n] for n in batch.scene_names])
