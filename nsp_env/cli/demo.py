@@ -81,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
 
     from nsp_env.crowd_models import default_crowd_model, make_crowd_model
     from nsp_env.env import CrowdConfig, CrowdSimulator
-    from nsp_env.render.record import record_rollout
-    from nsp_env.rollout import run_rollout
+    from nsp_env.experiments.record import record_rollout
+    from nsp_env.experiments.rollout import run_rollout
     from nsp_env.routes import RouteConfig
     from nsp_env.scenes import load_scene
 

@@ -164,7 +164,7 @@ def closed_loop_metrics(
     data_root: str | None,
 ) -> dict:
     """Mode ``closed`` (module docstring)."""
-    from nsp_env.rollout import run_rollout
+    from nsp_env.experiments.rollout import run_rollout
 
     protocol = DensityProtocol(duration_s=duration_s)
     sim = _density_simulator(scene_name, n_agents, policy, protocol, data_root)

@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from nsp_env.env.simulator import CrowdSimulator
+from nsp_env.experiments.rollout import Rollout, run_rollout
 from nsp_env.render.draw import render_frame
 from nsp_env.render.video import write_video
-from nsp_env.rollout import Rollout, run_rollout
 
 
 def record_rollout(
