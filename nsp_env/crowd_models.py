@@ -14,12 +14,16 @@ r_env, ...) come from the checkpoint's own config.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from nsp_env.datasets.sgan import TEST_SCENE_FOLD
-from nsp_env.env.config import CrowdConfig
 from nsp_env.errors import ConfigError
 from nsp_env.physics.config import ForceConfig, force_config_for
 from nsp_env.physics.parameters import SOCIAL_FORCE_PRESETS, ParameterSource
 from nsp_env.scenes.scene import Scene
+
+if TYPE_CHECKING:  # annotations only: the envs (above) import this module and read none of it
+    from nsp_env.env.config import CrowdConfig
 
 CROWD_MODELS = ("sf25", "sf50", "nsp")
 
