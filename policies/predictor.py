@@ -188,6 +188,7 @@ class PredictorPolicy:
         env, slot = due.nonzero(as_tuple=True)
         scale = sim.metres_per_pixel if self.units == "m" else 1.0
         rows = histories[env, slot] * scale
+        context = None
         if self._with_context:
             context = PredictionContext(
                 scene=sim.scene,
@@ -201,10 +202,7 @@ class PredictorPolicy:
                 units=self.units,
                 metres_per_pixel=sim.metres_per_pixel,
             )
-            out = self.predictor(rows, context=context)
-        else:
-            out = self.predictor(rows)
-        future = self._one_future(out, rows.shape[0]) / scale
+        future = self.predict(rows, context) / scale
         if self.plan is None or self.plan.shape[2] != future.shape[1]:
             if self.plan is not None:
                 raise ConfigError(
@@ -215,6 +213,19 @@ class PredictorPolicy:
             self.plan = state.position.new_zeros(b, n, future.shape[1], 2)
         self.plan[env, slot] = future.to(self.plan)
         self.age[env, slot] = 0
+
+    @property
+    def takes_context(self) -> bool:
+        """Whether the predictor accepts ``context=`` (a `PredictionContext`)."""
+        return self._with_context
+
+    def predict(self, rows: Tensor, context: PredictionContext | None = None) -> Tensor:
+        """One future per row, ``[M, H, 2]``, from histories ``rows`` ``[M, L, 2]`` in the
+        policy's units: the predictor's output, or one of its K samples as ``sample`` says
+        (random draws from ``generator``). ``context`` goes to a predictor that `takes_context`.
+        """
+        out = self.predictor(rows, context=context) if self._with_context else self.predictor(rows)
+        return self._one_future(out, rows.shape[0])
 
     def _one_future(self, out: Any, m: int) -> Tensor:
         if isinstance(out, np.ndarray):

@@ -156,7 +156,8 @@ def open_loop_predict(
     scale = scene.metres_per_pixel if policy.units == "m" else 1.0
     rows = histories_px.to(torch.float32) * scale
     policy.generator = generator
-    if policy._with_context:
+    context = None
+    if policy.takes_context:
         from policies import PredictionContext
 
         goal = histories_px[:, -1] if goals_px is None else goals_px
@@ -173,7 +174,4 @@ def open_loop_predict(
             units=policy.units,
             metres_per_pixel=scene.metres_per_pixel,
         )
-        out = policy.predictor(rows, context=context)
-    else:
-        out = policy.predictor(rows)
-    return policy._one_future(out, m) / scale
+    return policy.predict(rows, context) / scale
