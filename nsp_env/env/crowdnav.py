@@ -66,7 +66,7 @@ import torch
 from nsp_env.crowd_models import default_crowd_model
 from nsp_env.env.checks import check_count, check_keywords, check_options, check_seed
 from nsp_env.env.config import CrowdConfig
-from nsp_env.env.driver import Policy
+from nsp_env.env.driver import Policy, make_driver
 from nsp_env.env.observation import controlled_observations, from_frame, goal_frame
 from nsp_env.env.parallel_env import ActionError, as_action
 from nsp_env.env.simulator import CrowdSimulator, StepOutcome, limit_speed
@@ -152,18 +152,16 @@ def default_background_policy() -> str:
 
 def _crowd_arguments(background_policy: Any, scene: Scene, config: CrowdConfig) -> dict:
     """Keyword arguments of `CrowdSimulator` that make the background follow ``policy``."""
-    from nsp_env.crowd_models import make_crowd_model
-
     if isinstance(background_policy, str):
-        source, force_config = make_crowd_model(background_policy, scene, config)
-        return {"crowd_model": source, "force_config": force_config}
+        return make_driver(background_policy, scene, config).simulator_kwargs()
     if isinstance(background_policy, ParameterSource):
         return {"crowd_model": background_policy}
     if isinstance(background_policy, Policy):
         return {"background_policy": background_policy}
     raise TypeError(
-        "background_policy must be a crowd model name ('nsp', 'sf25', 'sf50', "
-        "'nsp:<checkpoint>'), a ParameterSource or a policies.Policy, got "
+        "background_policy must be a crowd model or policy name ('nsp', 'sf25', 'orca', "
+        "'lstm', ..., see nsp_env.env.driver.make_driver), a ParameterSource or a "
+        "policies.Policy, got "
         f"{type(background_policy).__name__}"
     )
 
@@ -275,8 +273,9 @@ class CrowdNavEnv(gymnasium.Env):
         scene: a scene name ("plaza", "corridor", "crossing", "sdd/coupa_0", ...), a YAML path,
             or a `Scene`.
         n_background: background pedestrians (overrides ``config.n_agents``: N = n_background + 1).
-        background_policy: what drives the background crowd: a crowd model name ("nsp",
-            "sf25", "sf50", "nsp:<checkpoint>", through `make_crowd_model`), a
+        background_policy: what drives the background crowd: a crowd model or policy name
+            ("nsp", "sf25", "sf50", "nsp:<checkpoint>", "cv", "orca", "lstm", "lstm:<checkpoint>",
+            "module:callable", through `nsp_env.env.driver.make_driver`), a
             `ParameterSource` (the simulator's ``crowd_model``), or a `policies` Policy object
             (forwarded as the simulator's ``background_policy``: NSPPolicy, SocialForcePolicy,
             ORCAPolicy, ReplayPolicy, ...). None: "nsp" when its checkpoint is shipped, else

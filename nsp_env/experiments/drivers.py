@@ -17,64 +17,37 @@ fed 8 observed frames and predicts the next 12 (`open_loop_predict`).
 
 from __future__ import annotations
 
-import dataclasses
-import importlib
-import os
-import sys
-from collections.abc import Callable
-from typing import Any
-
 import torch
 from torch import Tensor
 
-from nsp_env.crowd_models import make_crowd_model
-from nsp_env.env.config import CrowdConfig
-from nsp_env.physics.config import ForceConfig
+from nsp_env.env.driver import (
+    FORCE_MODELS,
+    Driver,
+    check_driver_name,
+    driver_names,
+    is_force_model,
+    make_driver,
+    user_callable,
+)
 from nsp_env.scenes.scene import Scene
 
-BUILTIN_POLICIES = ("nsp", "sf25", "sf50", "cv", "orca", "lstm")
-#: Names that are crowd models (force models, closed loop only).
-FORCE_MODELS = ("nsp", "sf25", "sf50")
+__all__ = [
+    "BUILTIN_POLICIES",
+    "FORCE_MODELS",
+    "Driver",
+    "as_policy",
+    "build_driver",
+    "check_policy_name",
+    "is_force_model",
+    "open_loop_predict",
+    "predictor_policy",
+    "user_callable",
+]
 
-
-@dataclasses.dataclass
-class Driver:
-    """What a `CrowdSimulator` needs to be driven by a named policy."""
-
-    name: str
-    crowd_model: Any = None
-    force_config: ForceConfig | None = None
-    background_policy: Any = None
-
-    def simulator_kwargs(self) -> dict:
-        return {
-            "crowd_model": self.crowd_model,
-            "force_config": self.force_config,
-            "background_policy": self.background_policy,
-        }
-
-
-def is_force_model(name: str) -> bool:
-    return name in FORCE_MODELS or name.startswith("nsp:")
-
-
-def user_callable(name: str, role: str = "policy") -> Callable:
-    """``module:callable`` imported (the working directory is searched too, as ``python -m``);
-    ``role`` names what it is for in the messages ("policy", "controller")."""
-    module, _, attr = name.partition(":")
-    if os.getcwd() not in sys.path:
-        sys.path.append(os.getcwd())
-    try:
-        fn = importlib.import_module(module)
-    except ImportError as err:
-        raise ValueError(f"cannot import {module!r} for {role} {name!r}: {err}") from None
-    for part in attr.split("."):
-        fn = getattr(fn, part, None)
-        if fn is None:
-            raise ValueError(f"{module!r} has no attribute {attr!r} ({role} {name!r})")
-    if not callable(fn):
-        raise ValueError(f"{role} {name!r} is not callable")
-    return fn
+BUILTIN_POLICIES = driver_names()
+#: The crowd or background policy that makes every agent follow a name (`make_driver`, the one
+#: registry the envs and the CLI use too).
+build_driver = make_driver
 
 
 def predictor_policy(name: str):
@@ -95,36 +68,7 @@ def predictor_policy(name: str):
 
 def check_policy_name(name: str) -> None:
     """Raise ValueError unless ``name`` is a known policy or an importable ``module:callable``."""
-    if name in BUILTIN_POLICIES or name.startswith(("nsp:", "lstm:")):
-        return
-    if ":" in name:
-        user_callable(name)
-        return
-    raise ValueError(
-        f"unknown policy {name!r}; choose one of {', '.join(BUILTIN_POLICIES)}, nsp:<checkpoint>, "
-        "lstm:<checkpoint> or module:callable"
-    )
-
-
-def build_driver(name: str, scene: Scene, config: CrowdConfig) -> Driver:
-    """The crowd model or background policy that makes every agent follow ``name``."""
-    if is_force_model(name):
-        crowd_model, force_config = make_crowd_model(name, scene, config)
-        return Driver(name, crowd_model=crowd_model, force_config=force_config)
-    if name == "cv":
-        from policies import ConstantVelocityPolicy
-
-        return Driver(name, background_policy=ConstantVelocityPolicy())
-    if name == "orca":
-        from policies import ORCAPolicy
-
-        return Driver(name, background_policy=ORCAPolicy())
-    if name == "lstm" or name.startswith("lstm:") or ":" in name:
-        return Driver(name, background_policy=predictor_policy(name))
-    raise ValueError(
-        f"unknown policy {name!r}; choose one of {', '.join(BUILTIN_POLICIES)}, nsp:<checkpoint>, "
-        "lstm:<checkpoint> or module:callable"
-    )
+    check_driver_name(name)
 
 
 def as_policy(driver: Driver):
