@@ -46,14 +46,14 @@ def test_import_contract_holds():
 
 
 def test_contract_names_every_package():
-    """Every sub-package of nsp_env is placed in a layer, so none escapes the contract."""
+    """Every sub-package and top-level module of nsp_env is placed in a layer, so none escapes
+    the contract (the entry-point alias crowd_v0 and the root package sit above all)."""
     tomllib = pytest.importorskip("tomllib")
     config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["importlinter"]
     (layers,) = [c["layers"] for c in config["contracts"] if c["type"] == "layers"]
     named = {m.strip() for layer in layers for m in layer.split("|")}
-    packages = {
-        f"nsp_env.{p.name}"
-        for p in (REPO / "nsp_env").iterdir()
-        if p.is_dir() and any(p.glob("*.py"))
-    }
-    assert packages <= named, f"packages outside the layers: {sorted(packages - named)}"
+    root = REPO / "nsp_env"
+    packages = {f"nsp_env.{p.name}" for p in root.iterdir() if p.is_dir() and any(p.glob("*.py"))}
+    modules = {f"nsp_env.{p.stem}" for p in root.glob("*.py") if p.stem != "__init__"}
+    unplaced = (packages | modules) - named - {"nsp_env.crowd_v0"}
+    assert not unplaced, f"add these to a layer of pyproject.toml: {sorted(unplaced)}"
