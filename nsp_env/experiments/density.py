@@ -42,10 +42,9 @@ import time
 import numpy as np
 import torch
 
-from nsp_env.crowd_models import make_crowd_model
 from nsp_env.env.config import CrowdConfig
 from nsp_env.env.simulator import CrowdSimulator
-from nsp_env.experiments.drivers import build_driver, is_force_model, open_loop_predict
+from nsp_env.experiments.drivers import build_driver, open_loop_predict
 from nsp_env.metrics import collision_rate, window_collision_pairs
 from nsp_env.physics.contacts import ContactLedger
 from nsp_env.routes.config import RouteConfig, StuckConfig
@@ -124,9 +123,6 @@ def _density_simulator(
         routes=RouteConfig(mode=protocol.routes),
         stuck=StuckConfig(replan="goal" if protocol.routes == "geodesic" else "none"),
     )
-    if is_force_model(model):  # the crowd-model path, exactly as before
-        crowd_model, force_config = make_crowd_model(model, scene, config)
-        return CrowdSimulator(scene, config, crowd_model=crowd_model, force_config=force_config)
     return CrowdSimulator(scene, config, **build_driver(model, scene, config).simulator_kwargs())
 
 
