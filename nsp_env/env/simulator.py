@@ -196,6 +196,8 @@ class CrowdSimulator:
         self.background_policy = background_policy
         source = force_model_source(background_policy)
         self._background_fast = source is not None
+        # Checked once: an isinstance against a runtime protocol costs microseconds per step.
+        self._background_alpha = isinstance(background_policy, SupportsAlpha)
         if source is not None:
             if crowd_model is not None and crowd_model is not source:
                 raise ConfigError(
@@ -749,7 +751,7 @@ class CrowdSimulator:
                 actions if control is None else torch.where(exposed[..., None], control, actions)
             )
             controlled = None  # every live agent now follows `control`
-        if isinstance(policy, SupportsAlpha):
+        if self._background_alpha:
             extra = policy.alpha(self)
             if extra is not None:
                 extra = torch.where(background[..., None], extra, 0.0)
