@@ -11,7 +11,17 @@ from pathlib import Path
 
 import torch
 
-from nsp_env.cli import benchmark, demo, density, evaluate, export, navbench, scenes, train
+from nsp_env.cli import (
+    benchmark,
+    demo,
+    density,
+    evaluate,
+    export,
+    navbench,
+    realism,
+    scenes,
+    train,
+)
 from nsp_env.cli.arguments import command_parser, positive_int
 
 __all__ = ["build_parser", "main"]
@@ -36,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     density.add_parser(sub)
     benchmark.add_parser(sub)
     navbench.add_parser(sub)
+    realism.add_parser(sub)
     return parser
 
 

@@ -784,6 +784,50 @@ class CrowdSimulator:
         self.stuck_detector.restart(agents, state.position)
         return state.replace(goal=new_goal, time_left=new_time)
 
+    @pinned_when_deterministic
+    def enter(
+        self,
+        agents: Tensor,
+        positions_px: Tensor,
+        velocities_px: Tensor,
+        time_left: Tensor,
+    ) -> CrowdState:
+        """Bring ``agents`` (``[B, N]`` bool, not alive) into the scene now, keeping their goals
+        and route fields: at ``positions_px`` ``[B, N, 2]`` with ``velocities_px`` and deadline
+        ``time_left`` ``[B, N]`` s (rows of other agents are ignored). Real pedestrians entering a
+        replayed scene where and when they did (`nsp_env.experiments.realism`).
+
+        The crowd model (NSP: its LSTMs) and the background policy restart for them on a
+        straight-line history at their entry velocity; their stuck window starts now.
+        """
+        from nsp_env.models.crowd_model import straight_history
+
+        state = self._require_state()
+        mask = torch.as_tensor(agents, dtype=torch.bool, device=self.device)
+        if mask.shape != (self.n_envs, self.n_agents):
+            raise ConfigError(
+                f"agents must be [B, N] = [{self.n_envs}, {self.n_agents}] bool, got "
+                f"{list(mask.shape)}"
+            )
+        if bool((mask & state.alive).any()):
+            raise ConfigError("enter() is for agents that are not alive; some given ones are")
+        m = mask.unsqueeze(-1)
+        position = torch.where(m, torch.as_tensor(positions_px).to(state.position), state.position)
+        velocity = torch.where(m, torch.as_tensor(velocities_px).to(state.velocity), state.velocity)
+        left = torch.where(mask, torch.as_tensor(time_left).to(state.time_left), state.time_left)
+        self.state = state.replace(
+            position=position, velocity=velocity, time_left=left, alive=state.alive | mask
+        )
+        self.stuck_detector.restart(mask, position)
+        self._stuck_before = self._stuck_before & ~mask
+        enter = getattr(self.crowd_model, "enter", None)
+        if enter is not None:
+            history = straight_history(position, velocity, 9, self.config.dt)
+            enter(mask, history, self.state)
+        if self.background_policy is not None and not self._background_fast:
+            self.background_policy.reset(self, mask, self.generator)
+        return self.state
+
     # -- rendering -------------------------------------------------------------------------
     def render_arrays(self, env_index: int = 0, learned: Tensor | None = None) -> dict:
         """Keyword arguments for `nsp_env.render.render_frame` describing one environment."""

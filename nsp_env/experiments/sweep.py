@@ -50,6 +50,7 @@ from typing import Any
 CELL_KINDS = {
     "density": "nsp_env.experiments.density:density_cell",
     "benchmark": "nsp_env.experiments.benchmark:benchmark_cell",
+    "realism": "nsp_env.experiments.realism:realism_cell",
 }
 
 _REPO_ROOT = Path(__file__).resolve().parents[2]

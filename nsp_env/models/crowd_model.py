@@ -103,6 +103,34 @@ class NSPCrowdModel:
         self._warm(self._history)
         self._fresh = True  # the last frame is the current state, already fed
 
+    @torch.no_grad()
+    def enter(self, agents: Tensor, histories: Tensor, state: CrowdState) -> None:
+        """Warm the LSTMs of ``agents`` (``[B, N]`` bool) up on ``histories`` ``[B, N, L, 2]``
+        (absolute px, L >= 9, ending at their current position) as they enter mid-episode; the
+        other agents keep their encoder state.
+
+        Unless the current state is already fed (right after a reset), the next `parameters`
+        call appends the current position, so the entrants warm up on the 8 frames before it.
+        """
+        if self._history is None or self._history.shape[0] != state.n_envs * state.n_agents:
+            self.reset(state)
+        obs = self.config.obs_len
+        rows = agents.reshape(-1).nonzero().squeeze(-1)
+        if len(rows) == 0:
+            return
+        h = histories.to(state.position).reshape(-1, histories.shape[-2], 2)[rows]
+        if h.shape[1] < obs + 1:
+            raise ValueError(f"entering agents need {obs + 1} history frames, got {h.shape[1]}")
+        h = h[:, -obs:] if self._fresh else h[:, -obs - 1 : -1]
+        (hs, cs), origin = self.inference.encoders.warm(h)
+        (h_all, c_all) = self.encoder_state
+        h_all, c_all, o_all = h_all.clone(), c_all.clone(), self.origin.clone()
+        h_all[:, rows], c_all[:, rows], o_all[rows] = hs, cs, origin
+        self.encoder_state, self.origin = (h_all, c_all), o_all
+        history = self._history.clone()
+        history[rows] = h
+        self._history = history
+
     # -- parameters ------------------------------------------------------------------------
     @torch.no_grad()
     def parameters(self, state: CrowdState, pairs: NeighbourPairs) -> ForceParameters:

@@ -26,6 +26,9 @@ class RouteConfig:
         goal_margin_m: sampled goals and starts keep at least the disc radius plus this from
             obstacles and the map border, m.
         max_fields: distance fields kept in the cache (least recently used ones are dropped).
+        label_costs: ``((label, cost), ...)``: cost per metre of the scene's raw label values,
+            overriding ``weak_cost`` and free ground's 1 for those labels (e.g. SDD roads, 2);
+            obstacle labels stay impassable.
     """
 
     mode: Literal["geodesic", "straight"] = "straight"
@@ -35,6 +38,7 @@ class RouteConfig:
     goal_region_m: float = 1.0
     goal_margin_m: float = 0.1
     max_fields: int = 512
+    label_costs: tuple[tuple[int, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in ("geodesic", "straight"):
@@ -52,6 +56,16 @@ class RouteConfig:
             )
         if not (math.isfinite(self.goal_margin_m) and self.goal_margin_m >= 0):
             raise ValueError(f"RouteConfig.goal_margin_m must be >= 0, got {self.goal_margin_m}")
+        for pair in self.label_costs:
+            if (
+                len(pair) != 2
+                or not isinstance(pair[0], int)
+                or not (math.isfinite(pair[1]) and pair[1] >= 1)
+            ):
+                raise ValueError(
+                    f"RouteConfig.label_costs must be ((label, cost), ...) with integer labels "
+                    f"and costs of at least 1 (free ground costs 1), got {pair!r}"
+                )
         if self.max_fields < 1:
             raise ValueError(f"RouteConfig.max_fields must be at least 1, got {self.max_fields}")
 

@@ -62,9 +62,17 @@ class RouteGrid:
 
 
 def build_grid(
-    scene: Scene, radius_px: float, cell_px: int, weak_cost: float, margin_px: float
+    scene: Scene,
+    radius_px: float,
+    cell_px: int,
+    weak_cost: float,
+    margin_px: float,
+    label_costs: tuple[tuple[int, float], ...] = (),
 ) -> RouteGrid:
-    """The `RouteGrid` of ``scene`` for discs of ``radius_px`` on cells of ``cell_px``."""
+    """The `RouteGrid` of ``scene`` for discs of ``radius_px`` on cells of ``cell_px``.
+
+    A cell costs the mean of its pixels' costs: 1 on free ground, ``weak_cost`` on weak terrain,
+    or the cost ``label_costs`` gives the pixel's raw label value."""
     h, w = scene.height, scene.width
     rows, cols = math.ceil(h / cell_px), math.ceil(w / cell_px)
     clear = clearance_px(scene)
@@ -78,9 +86,17 @@ def build_grid(
     sizes[0] = 0
     reachable = labels == int(sizes.argmax())
 
-    weak = np.pad(scene.weak_mask, ((0, rows * cell_px - h), (0, cols * cell_px - w)))
-    weak_share = weak.reshape(rows, cell_px, cols, cell_px).mean(axis=(1, 3))
-    cost = np.where(reachable, 1.0 + (weak_cost - 1.0) * weak_share, np.inf)
+    pad = ((0, rows * cell_px - h), (0, cols * cell_px - w))
+    if label_costs:
+        pixel_cost = np.where(scene.weak_mask, weak_cost, 1.0)
+        for value, label_cost in label_costs:
+            pixel_cost[scene.labels == value] = label_cost
+        pixel_cost = np.pad(pixel_cost, pad, constant_values=1.0)
+        cell_cost = pixel_cost.reshape(rows, cell_px, cols, cell_px).mean(axis=(1, 3))
+    else:  # the same costs, computed as before routes had per-label costs (bit for bit)
+        weak_share = np.pad(scene.weak_mask, pad).reshape(rows, cell_px, cols, cell_px)
+        cell_cost = 1.0 + (weak_cost - 1.0) * weak_share.mean(axis=(1, 3))
+    cost = np.where(reachable, cell_cost, np.inf)
 
     _, index = ndimage.distance_transform_edt(~reachable, return_indices=True)
     nearest = (index[0] * cols + index[1]).reshape(-1).astype(np.int64)
@@ -95,7 +111,12 @@ def build_grid(
 
 @functools.lru_cache(maxsize=16)
 def cached_grid(
-    scene: Scene, radius_px: float, cell_px: int, weak_cost: float, margin_px: float
+    scene: Scene,
+    radius_px: float,
+    cell_px: int,
+    weak_cost: float,
+    margin_px: float,
+    label_costs: tuple[tuple[int, float], ...] = (),
 ) -> RouteGrid:
     """`build_grid`, shared by the simulators of one scene (scenes hash by identity)."""
-    return build_grid(scene, radius_px, cell_px, weak_cost, margin_px)
+    return build_grid(scene, radius_px, cell_px, weak_cost, margin_px, label_costs)

@@ -65,6 +65,7 @@ class RoutePlanner:
             cell_px,
             float(self.config.weak_cost),
             float(self.config.goal_margin_m / mpp),
+            tuple(self.config.label_costs),
         )
         self.region_px = max(cell_px, round(self.config.goal_region_m / mpp))
         self._nearest = torch.from_numpy(self.grid.nearest).to(self.device)
