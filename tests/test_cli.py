@@ -23,6 +23,7 @@ SUBCOMMANDS = [
     "density",
     "benchmark",
     "navbench",
+    "realism",
 ]
 
 
@@ -206,6 +207,22 @@ def test_train_refuses_inconsistent_options(tmp_path: Path, args, message: str) 
 def test_evaluate_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     result = run_cli("evaluate", "--checkpoint", str(tmp_path / "nope.safetensors"))
     assert result.returncode == 2 and "does not exist" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_realism_smoke(tmp_path: Path, data_root: Path) -> None:
+    result = run_cli("realism", "--smoke", "--no-progress", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "| sdd | data |" in result.stdout and "| sdd | nsp+routes |" in result.stdout
+    rows = list(csv.DictReader((tmp_path / "results.csv").open()))
+    assert [r["model"] for r in rows] == ["data", "nsp+routes", "cv"]
+    assert float(rows[0]["speed_w1_mps"]) == 0.0  # the data against itself
+    assert (tmp_path / "realism.png").stat().st_size > 1000
+
+
+def test_realism_bad_label_cost_is_a_clear_error() -> None:
+    result = run_cli("realism", "--smoke", "--label-cost", "road=2")
+    assert result.returncode == 2 and "LABEL=COST" in result.stderr
     assert "Traceback" not in result.stderr
 
 

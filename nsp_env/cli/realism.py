@@ -145,8 +145,9 @@ def _tune(args, scenes, steps, data_root, label_costs) -> int:
     from nsp_env.experiments import realism
 
     lines = [
-        "| lawn cost | walkway / road / lawn / other % | terrain gap pp | data % |",
-        "| --- | --- | --- | --- |",
+        "| lawn cost | other label costs | walkway / road / lawn / other % | terrain gap pp "
+        "| walkable walkway / road / lawn % | walkable gap pp | data walkable % |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for cost in args.tune:
         results = realism.run_realism(
@@ -164,10 +165,16 @@ def _tune(args, scenes, steps, data_root, label_costs) -> int:
         rows = {r["model"]: r for r in realism.summarise(results) if r["group"] == "sdd"}
         model, data = rows["nsp+routes"], rows["data"]
         shares = " / ".join(f"{model['terrain_percent'][t]:.1f}" for t in realism.TERRAINS)
-        real = " / ".join(f"{data['terrain_percent'][t]:.1f}" for t in realism.TERRAINS)
-        lines.append(f"| {cost:g} | {shares} | {model['terrain_gap_pp']:.1f} | {real} |")
+        walk = " / ".join(f"{model['walkable_percent'][t]:.1f}" for t in realism.WALKABLE)
+        real = " / ".join(f"{data['walkable_percent'][t]:.1f}" for t in realism.WALKABLE)
+        others = ", ".join(f"{k}={v:g}" for k, v in label_costs) or "-"
+        lines.append(
+            f"| {cost:g} | {others} | {shares} | {model['terrain_gap_pp']:.1f} | {walk} "
+            f"| {model['walkable_gap_pp']:.1f} | {real} |"
+        )
     table = "\n".join(lines)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "tune.md").write_text(table + "\n")
+    with (args.out / "tune.md").open("a") as f:  # successive tunings add up
+        f.write(table + "\n")
     print(table)
     return 0

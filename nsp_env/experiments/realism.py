@@ -78,6 +78,8 @@ DEFAULT_SCENES = tuple(f"sdd/{v}" for v in SDD_TEST_VIDEOS) + tuple(
 #: sub-goals; "replay" follows the real tracks (a sanity check that scores about 0).
 DEFAULT_MODELS = ("nsp+routes", "nsp", "sf25", "orca", "cv")
 TERRAINS = ("walkway", "road", "lawn", "other")
+#: The walkable ones (the first three of `TERRAINS`).
+WALKABLE = TERRAINS[:3]
 #: Pedestrians whose whole track moves them less than this are left out, m.
 STATIC_M = 1.0
 #: Agents whose first and last positions are closer (geodesic) than this have no path ratio, m.
@@ -590,6 +592,12 @@ def _pool(results: list[dict]) -> dict:
     return pooled
 
 
+def walkable(pooled: dict) -> np.ndarray:
+    """Shares of the agent-frames on walkable ground (`WALKABLE`) among those, %."""
+    counts = pooled["terrain"][: len(WALKABLE)].astype(np.float64)
+    return 100.0 * counts / counts.sum() if counts.sum() else np.full(len(WALKABLE), np.nan)
+
+
 def _percent(part: float, whole: float) -> float:
     return 100.0 * part / whole if whole else float("nan")
 
@@ -633,6 +641,8 @@ def summarise(results: list[dict]) -> list[dict]:
                 "collision_half_r_gap_pp": abs(rate_half - data_rate_half),
                 "terrain_percent": dict(zip(TERRAINS, shares, strict=True)),
                 "terrain_gap_pp": float(np.max(np.abs(np.array(shares) - np.array(data_shares)))),
+                "walkable_percent": dict(zip(WALKABLE, walkable(mine), strict=True)),
+                "walkable_gap_pp": float(np.max(np.abs(walkable(mine) - walkable(data)))),
                 "path_ratio_median": float(np.median(mine["path_ratio"]))
                 if mine["path_ratio"]
                 else float("nan"),
@@ -656,7 +666,8 @@ def format_table(rows: list[dict]) -> str:
     header = (
         "| data | model | agents | speed mean m/s | speed W1 m/s | NN median m | NN W1 m "
         "| collisions % (r / r/2) | gap pp (r / r/2) | walkway / road / lawn / other % "
-        "| terrain gap pp | path ratio median | path ratio W1 | stuck % | stuck gap pp |"
+        "| terrain gap pp | walkable gap pp | path ratio median | path ratio W1 | stuck % "
+        "| stuck gap pp |"
     )
     lines = [header, "| " + " | ".join(["---"] * (header.count("|") - 1)) + " |"]
     for r in rows:
@@ -666,7 +677,8 @@ def format_table(rows: list[dict]) -> str:
             f"| {_fmt(r['speed_w1_mps'], 3)} | {_fmt(r['nn_median_m'])} | {_fmt(r['nn_w1_m'], 3)} "
             f"| {_fmt(r['collision_percent'])} / {_fmt(r['collision_half_r_percent'])} "
             f"| {_fmt(r['collision_gap_pp'])} / {_fmt(r['collision_half_r_gap_pp'])} "
-            f"| {terrain} | {_fmt(r['terrain_gap_pp'], 1)} | {_fmt(r['path_ratio_median'], 3)} "
+            f"| {terrain} | {_fmt(r['terrain_gap_pp'], 1)} | {_fmt(r['walkable_gap_pp'], 1)} "
+            f"| {_fmt(r['path_ratio_median'], 3)} "
             f"| {_fmt(r['path_ratio_w1'], 3)} | {_fmt(r['stuck_percent'], 1)} "
             f"| {_fmt(r['stuck_gap_pp'], 1)} |"
         )
@@ -688,6 +700,8 @@ CSV_KEYS = (
     "collision_half_r_gap_pp",
     *(f"terrain_{t}_percent" for t in TERRAINS),
     "terrain_gap_pp",
+    *(f"walkable_{t}_percent" for t in WALKABLE),
+    "walkable_gap_pp",
     "path_ratio_median",
     "path_ratio_w1",
     "stuck_percent",
@@ -708,6 +722,8 @@ def realism_csv(rows: list[dict]) -> str:
         line = {k: r.get(k) for k in CSV_KEYS}
         for t in TERRAINS:
             line[f"terrain_{t}_percent"] = r["terrain_percent"][t]
+        for t in WALKABLE:
+            line[f"walkable_{t}_percent"] = r["walkable_percent"][t]
         writer.writerow(line)
     return buf.getvalue()
 
@@ -718,6 +734,7 @@ PLOTTED = (
     ("nn_w1_m", "nearest-neighbour W1, m"),
     ("collision_gap_pp", "collision rate gap, pp (r)"),
     ("terrain_gap_pp", "terrain occupancy gap, pp"),
+    ("walkable_gap_pp", "walkable-terrain gap, pp"),
     ("path_ratio_w1", "path / geodesic W1"),
     ("stuck_gap_pp", "stuck share gap, pp"),
 )
@@ -732,9 +749,11 @@ def plot_realism(rows: list[dict], path: str | os.PathLike) -> None:
 
     groups = sorted({r["group"] for r in rows})
     models = list(dict.fromkeys(r["model"] for r in rows if r["model"] != "data"))
-    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
+    fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
     width = 0.8 / max(1, len(groups))
-    for ax, (key, label) in zip(axes.ravel(), PLOTTED, strict=True):
+    for ax in axes.ravel()[len(PLOTTED) :]:
+        ax.axis("off")
+    for ax, (key, label) in zip(axes.ravel(), PLOTTED, strict=False):
         for g, group in enumerate(groups):
             by_model = {r["model"]: r[key] for r in rows if r["group"] == group}
             values = [by_model.get(m, float("nan")) for m in models]
