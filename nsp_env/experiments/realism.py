@@ -532,9 +532,12 @@ def realism_cells(
                     "model": model,
                     "seed": int(seed),
                     "steps": int(steps),
-                    "weak_cost": RouteConfig.weak_cost if weak_cost is None else float(weak_cost),
-                    "label_costs": [list(p) for p in label_costs],
                 }
+                if model != "data":  # the data's cell (and its cache key) is the same for all
+                    cell["weak_cost"] = (
+                        RouteConfig.weak_cost if weak_cost is None else float(weak_cost)
+                    )
+                    cell["label_costs"] = [list(p) for p in label_costs]
                 if data_root is not None:
                     cell["data_root"] = str(data_root)
                 cells.append(cell)
