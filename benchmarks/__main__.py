@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks import crowd_step, env_steps, peers, training
+from benchmarks import crowd_step, env_steps, floor, peers, training
 from benchmarks.timing import run_isolated
 
 FULL_AGENTS = (50, 100, 200, 500, 1000, 5000)
@@ -72,31 +72,54 @@ ENV_HEADER = (
 )
 
 
-def step_rows(agents, envs, models, threads: int) -> list[dict]:
-    """One row per (model, N, B): B = 1 for every N, then every B at N = 200."""
+def step_rows(agents, envs, models, threads: int, peak_gflops: float) -> list[dict]:
+    """One row per (model, N, B): B = 1 for every N, then every B at N = 200; each with its
+    arithmetic floor at ``peak_gflops`` and its times as multiples of it."""
     configs = [(m, n, 1) for m in models for n in agents]
     configs += [(m, 200, b) for m in models for b in envs]
     rows = []
     for model, n, b in configs:
         row = run_isolated(crowd_step.measure_step, threads, model=model, n_agents=n, n_envs=b)
+        add_floor(row, peak_gflops)
         print(_step_line(row), flush=True)
         rows.append(row)
     return rows
 
 
+def add_floor(row: dict, peak_gflops: float) -> None:
+    """``floor_ms`` (ordinary step), ``floor_mean_ms`` (with the warm-up) and the physics,
+    simulator and mean times over them (``x_floor_*``); absent for models without networks."""
+    if not row.get("network_macs"):
+        return
+    row["floor_ms"] = round(floor.floor_ms(row["network_macs"], peak_gflops), 3)
+    row["floor_mean_ms"] = round(floor.floor_ms(row["network_macs_mean"], peak_gflops), 3)
+    row["x_floor_physics"] = round(row["physics_ms"] / row["floor_ms"], 2)
+    row["x_floor_simulator"] = round(row["simulator_ms"] / row["floor_ms"], 2)
+    row["x_floor_mean"] = round(row["simulator_mean_ms"] / row["floor_mean_ms"], 2)
+
+
 def _step_line(row: dict) -> str:
     if "error" in row:
         return f"| {row['model']:>5} | {row['n_agents']:>5} | {row['n_envs']:>3} | {row['error']}"
+    if "floor_ms" in row:
+        ratios = (
+            f" {row['floor_ms']:>8.3f} | {row['x_floor_physics']:>6.2f} |"
+            f" {row['x_floor_simulator']:>6.2f} | {row['x_floor_mean']:>6.2f} |"
+        )
+    else:  # no networks: no floor
+        ratios = f" {'-':>8} | {'-':>6} | {'-':>6} | {'-':>6} |"
     return (
-        f"| {row['model']:>5} | {row['N']:>5} | {row['B']:>3} | {row['physics_ms']:>10.3f} |"
-        f" {row['simulator_ms']:>12.3f} | {row['simulator_mean_ms']:>9.3f} |"
+        f"| {row['model']:>8} | {row['N']:>5} | {row['B']:>3} | {row['physics_ms']:>10.3f} |"
+        f" {row['simulator_ms']:>12.3f} | {row['simulator_mean_ms']:>9.3f} |{ratios}"
         f" {row['pairs_per_agent']:>5.2f} | {row['peak_rss_mb']:>8.0f} |"
     )
 
 
 STEP_HEADER = (
-    "| model |     N |   B | physics ms | simulator ms |   mean ms |     K |  peak MB |\n"
-    "|-------|-------|-----|------------|--------------|-----------|-------|----------|"
+    "|    model |     N |   B | physics ms | simulator ms |   mean ms | floor ms |"
+    " x phys |  x sim | x mean |     K |  peak MB |\n"
+    "|----------|-------|-----|------------|--------------|-----------|----------|"
+    "--------|--------|--------|-------|----------|"
 )
 
 
@@ -190,13 +213,23 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(f"torch {torch.__version__}, {args.threads} threads, float32, {cpu} ({capability})")
     if "step" in sections:
+        # The floor is measured here, in this run, with the threads the rows use.
+        peak = floor.matmul_peak_gflops()
+        report["matmul"] = peak
+        print(
+            f"host: {cpu} ({capability}), {args.threads} threads, torch {torch.__version__}; "
+            f"float32 matmul peak {peak['peak_gflops']:.1f} GFLOP/s (LSTM gate product "
+            f"{peak['gates_gflops']:.1f}, 1024^3 {peak['square_gflops']:.1f})"
+        )
         print(
             "\nStep time, benchmark hall (200 agents per 1000 x 1000 px), median ms per 0.4 s "
             "step; K = real neighbour pairs per agent; the mean includes NSP's LSTM warm-up "
-            "every 12th step\n"
+            "every 12th step. floor = the networks' multiply-adds at the matmul peak above "
+            "(x phys, x sim: physics and simulator medians over it; x mean: the mean over the "
+            "floor with the warm-up's LSTM steps)\n"
         )
         print(STEP_HEADER)
-        report["step"] = step_rows(agents, envs, args.models, args.threads)
+        report["step"] = step_rows(agents, envs, args.models, args.threads, peak["peak_gflops"])
     if "peers" in sections:
         ours = {
             r["N"]: r["physics_ms"]

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from benchmarks import scenario
+from benchmarks.floor import nsp_macs
 from benchmarks.timing import median_ms
 
 
@@ -60,6 +61,14 @@ def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
 
     physics_ms, _ = median_ms(physics)
     simulator_ms, simulator_mean_ms = median_ms(sim.step)
+    mean_pairs = float(np.mean(pairs))
+    macs = macs_mean = 0
+    network = getattr(sim.crowd_model, "model", None)
+    if network is not None:  # the NSP networks; fixed parameters have no matrix products
+        window, obs = sim.crowd_model.window, network.config.obs_len
+        rows = n_agents * n_envs
+        macs = nsp_macs(network, rows, mean_pairs)
+        macs_mean = nsp_macs(network, rows, mean_pairs, (window - 1 + obs - 1) / window)
     return {
         "model": model,
         "N": n_agents,
@@ -68,5 +77,8 @@ def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
         "simulator_ms": round(simulator_ms, 3),
         # The mean includes NSP's receding-window warm-up (8 LSTM steps every 12th step).
         "simulator_mean_ms": round(simulator_mean_ms, 3),
-        "pairs_per_agent": round(float(np.mean(pairs)) / (n_agents * n_envs), 2),
+        "pairs_per_agent": round(mean_pairs / (n_agents * n_envs), 2),
+        # Multiply-adds of the networks per step (ordinary step; mean with the warm-up).
+        "network_macs": macs,
+        "network_macs_mean": macs_mean,
     }

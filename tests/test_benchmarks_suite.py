@@ -54,7 +54,32 @@ def test_step_section_reports_every_config(tmp_path):
         assert "error" not in row, row
         assert 0 < row["physics_ms"] < 1e4 and 0 < row["simulator_ms"] < 1e4
         assert row["peak_rss_mb"] > 50  # a real child process with torch loaded
-    assert "| model |" in report["stdout"]
+        if row["model"] == "sf25":  # no networks, no floor
+            assert "floor_ms" not in row
+        else:
+            assert row["floor_ms"] > 0 and row["floor_mean_ms"] > row["floor_ms"]
+            ratio = row["simulator_ms"] / row["floor_ms"]
+            assert row["x_floor_simulator"] == pytest.approx(ratio, abs=0.01)
+    assert "|    model |" in report["stdout"] and "x sim" in report["stdout"]
+    # The host line names the CPU, the threads, torch and the matmul peak the floor uses.
+    assert f"2 threads, torch {report['torch']}" in report["stdout"]
+    assert report["matmul"]["peak_gflops"] > 0 and "GFLOP/s" in report["stdout"]
+
+
+def test_floor_counts_the_networks_multiply_adds():
+    from benchmarks.floor import floor_ms, nsp_macs
+    from nsp_env.models.config import NSPConfig
+    from nsp_env.models.networks import NSPModel
+
+    model = NSPModel(NSPConfig())
+    # Per agent: 2 x (4*64 + (64 + 256)*1024 + 256*16) encoders, 2*64 + 64*256 + 256*16
+    # destination, 32*512 + 512*256 + 256*512 + 512 tau decoder; per pair 4*64 + 64*256 +
+    # 256*16 neighbour MLP and the same decoder.
+    assert nsp_macs(model, 1, 0) == 963_712
+    assert nsp_macs(model, 0, 1) == 299_776
+    # The warm-up's 7 extra LSTM steps in 12 add half a step of both encoders' embedding + cell.
+    assert nsp_macs(model, 12, 0, 1.5) - nsp_macs(model, 12, 0) == 6 * 2 * (256 + 327_680)
+    assert floor_ms(1e9, 200.0) == pytest.approx(10.0)
 
 
 @pytest.mark.slow
