@@ -80,28 +80,36 @@ class InferenceMLP:
     """The forward of a Linear/ReLU `nn.Sequential` with in-place ReLUs (no autograd).
 
     Holds the layers' weights (not closures), so simulators that use it pickle and deep-copy.
+    Each layer is (weight, bias, dtype to cast its input to or None, ReLU after it): in float32
+    no layer casts, so the hot path runs one ``linear`` and one ``relu_`` per layer and nothing
+    else (a no-op ``.to`` is still a dispatched ATen call, about 1.5 us).
     """
 
     def __init__(self, layers: nn.Sequential, dtype: torch.dtype = torch.float32):
-        self.steps: list[tuple[Tensor, Tensor] | None] = []
+        self.steps: list[tuple[Tensor, Tensor, torch.dtype | None, bool]] = []
+        previous = torch.float32  # the network's input dtype
         for m in layers:
             if isinstance(m, nn.Linear):
                 large = m.in_features * m.out_features >= LARGE_PRODUCT
                 layer_dtype = dtype if large else torch.float32
-                self.steps.append(
-                    (m.weight.detach().to(layer_dtype), m.bias.detach().to(layer_dtype))
-                )
+                cast = layer_dtype if layer_dtype != previous else None
+                weight, bias = m.weight.detach().to(layer_dtype), m.bias.detach().to(layer_dtype)
+                self.steps.append((weight, bias, cast, False))
+                previous = layer_dtype
+            elif isinstance(m, nn.ReLU) and self.steps:
+                w, b, cast, _ = self.steps[-1]
+                self.steps[-1] = (w, b, cast, True)
             else:
-                self.steps.append(None)
+                raise TypeError(f"InferenceMLP takes Linear and ReLU layers, got {m!r}")
+        self.out_cast = torch.float32 if previous != torch.float32 else None
 
     def __call__(self, x: Tensor) -> Tensor:
         """The float32 output (each layer's input is rounded to that layer's dtype)."""
-        for weights in self.steps:
-            if weights is None:
-                x = x.relu_()
-            else:
-                x = torch.nn.functional.linear(x.to(weights[0].dtype), *weights)
-        return x.float()
+        linear = torch.nn.functional.linear
+        for weight, bias, cast, relu in self.steps:
+            y = linear(x if cast is None else x.to(cast), weight, bias)
+            x = y.relu_() if relu else y
+        return x if self.out_cast is None else x.to(self.out_cast)
 
 
 def _gate_matrix(cell: nn.LSTMCell) -> Tensor:
@@ -165,8 +173,11 @@ class EncoderPair:
         embedded = torch.addmm(self.embed_bias, x, self.embed_weight).relu_()
         embedded = embedded.view(-1, 2, self.embed_dim).transpose(0, 1)  # [2, A, E]
         ones = embedded.new_ones(2, embedded.shape[1], 1)  # multiplies the bias row
-        inputs = torch.cat([embedded, h, ones], -1).to(self.dtype)
-        gates = torch.bmm(inputs, self.gate_weight).float()
+        inputs = torch.cat([embedded, h, ones], -1)
+        if self.dtype == torch.float32:  # no casts on the float32 path (each is an ATen call)
+            gates = torch.bmm(inputs, self.gate_weight)
+        else:
+            gates = torch.bmm(inputs.to(self.dtype), self.gate_weight).float()
         i, f, o, g = gates.sigmoid_().chunk(4, -1)  # g holds sigma(2 g)
         c = g.mul(2.0).sub_(1.0).mul_(i).addcmul_(f, c)  # f c + i tanh(g)
         h = torch.tanh(c).mul_(o)

@@ -101,7 +101,9 @@ class ObstacleField:
         shift = torch.where(velocity < 0, side, torch.where(velocity == 0, float(side // 2), 0.0))
         start = torch.floor(position) - shift
         # Clip in floating point before the integer cast (far-off agents must not overflow it).
-        limit = self._limit.to(start.device, start.dtype)
+        limit = self._limit
+        if limit.dtype != start.dtype or limit.device != start.device:
+            limit = self._limit = limit.to(start.device, start.dtype)
         lo = torch.minimum(start.clamp_min(0.0), limit).to(torch.int64)
         hi = torch.minimum((start + side).clamp_min(0.0), limit).to(torch.int64)
         return lo, hi

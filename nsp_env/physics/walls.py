@@ -83,7 +83,9 @@ class WallConstraint:
         x = position[..., 0].clamp(0.0, float(self.width)) - 0.5
         y = position[..., 1].clamp(0.0, float(self.height)) - 0.5
         c0, r0 = torch.floor(x), torch.floor(y)
-        fx, fy = (x - c0).to(self.table.dtype), (y - r0).to(self.table.dtype)
+        fx, fy = x - c0, y - r0
+        if fx.dtype != self.table.dtype:  # (a no-op .to is still an ATen call on the hot path)
+            fx, fy = fx.to(self.table.dtype), fy.to(self.table.dtype)
         # The four corners (r0 + dr, c0 + dc), dr, dc in {0, 1}, as [..., 2, 2] flat indices.
         rows = torch.stack([r0, r0 + 1], -1).clamp_(0, self.height - 1).to(torch.int64)
         cols = torch.stack([c0, c0 + 1], -1).clamp_(0, self.width - 1).to(torch.int64)
@@ -168,7 +170,10 @@ class WallConstraint:
         Only the centre is kept on the map: the distance field, which treats the edge as a
         wall, keeps the disc itself off the edge wherever the free space leaves it room.
         """
-        high = self._size.to(position.device, position.dtype) - margin_px
+        size = self._size
+        if size.dtype != position.dtype or size.device != position.device:
+            size = self._size = size.to(position.device, position.dtype)
+        high = size - margin_px
         clamped = torch.minimum(position.clamp_min(margin_px), high)
         moved = (clamped != position) & alive.unsqueeze(-1)
         if not bool(moved.any()):
