@@ -50,8 +50,14 @@ class NSPParameterSource(NSPCrowdModel):
     whether it is asked before the physics step (fast path) or after ``parameters`` ran.
     """
 
-    def __init__(self, model: NSPModel, window: int = 12, precision: str = "float32"):
-        super().__init__(model, window, precision)
+    def __init__(
+        self,
+        model: NSPModel,
+        window: int = 12,
+        precision: str = "float32",
+        incremental_warm: bool = True,
+    ):
+        super().__init__(model, window, precision, incremental_warm)
         self._synced: Tensor | None = None
 
     @torch.no_grad()
@@ -101,6 +107,7 @@ class NSPParameterSource(NSPCrowdModel):
         self.encoder_state = tuple(
             s.index_copy(1, rows, n) for s, n in zip(self.encoder_state, fresh, strict=True)
         )
+        self._resync_shadow()  # the next window's warm-up sees the new histories
 
 
 class NSPPolicy(ForceModelPolicy):

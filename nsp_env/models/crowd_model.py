@@ -11,6 +11,13 @@ an episode lasts far longer than 12 steps, so (documented choices):
 * **Receding window**: every ``window`` steps (12, the prediction horizon NSP is trained on) the
   LSTMs are zeroed and warmed up again on each agent's actual last 8 positions, which also become
   its new origin. This keeps the inputs in the range the networks were trained on.
+
+The re-warm is computed incrementally (``incremental_warm``, the default): frame m of the next
+window's history is known ``8 - 1 - m`` steps before the window ends, so a second ("shadow")
+pair of LSTM states is fed one frame per step over the window's last 7 steps, and at the
+window's end it replaces the state. The inputs, shapes and kernels are those of the one-shot
+warm-up, so the result is bit for bit the same (tests compare both); a step does at most two
+LSTM steps instead of seven at once every 12th step (the same total).
 """
 
 from __future__ import annotations
@@ -47,12 +54,22 @@ class NSPCrowdModel:
     ``encoder_state`` = (h, c), each ``[2, B * N, H]`` (goal, collision).
     """
 
-    def __init__(self, model: NSPModel, window: int = 12, precision: str = "float32"):
+    def __init__(
+        self,
+        model: NSPModel,
+        window: int = 12,
+        precision: str = "float32",
+        incremental_warm: bool = True,
+    ):
         self.model = model.eval()
         self.config = model.config
         self.window = int(window)
         self.inference = NSPInference(self.model, precision)
         self._history: Tensor | None = None
+        # The shadow warm-up needs the next window's first frame before the window ends.
+        self.incremental_warm = bool(incremental_warm) and self.window >= self.config.obs_len
+        self._shadow: tuple[Tensor, Tensor] | None = None
+        self._shadow_origin: Tensor | None = None
 
     # -- state -----------------------------------------------------------------------------
     @property
@@ -69,6 +86,39 @@ class NSPCrowdModel:
         """Zero the LSTMs and feed frames 1..7 of ``history`` ``[A, 8, 2]`` (absolute px)."""
         self.encoder_state, self.origin = self.inference.encoders.warm(history)
         self.steps_since_warm = 0
+        self._shadow = self._shadow_origin = None
+
+    @property
+    def _shadow_lead(self) -> int:
+        """``steps_since_warm`` at which the newest history frame is the next window's frame 0."""
+        return self.window - (self.config.obs_len - 1)
+
+    def _feed_shadow(self) -> None:
+        """Start or advance the next window's warm-up on the history's newest frame, exactly as
+        `EncoderPair.warm` feeds that frame (position relative to frame 0, finite-difference
+        velocity)."""
+        encoders = self.inference.encoders
+        if self.steps_since_warm == self._shadow_lead:
+            self._shadow_origin = self._history[:, -1]
+            self._shadow = encoders.initial_state(self._history.shape[0], self._history)
+            return
+        newest, previous = self._history[:, -1], self._history[:, -2]
+        local = newest - self._shadow_origin
+        velocity = (newest - previous) / encoders.dt
+        self._shadow = encoders.step(local, velocity, self._shadow)
+
+    def _resync_shadow(self) -> None:
+        """Recompute the shadow warm-up after rows of the history were replaced (a per-agent
+        reset): all rows, so that the products keep the shapes of the one-shot warm-up and the
+        result stays bit for bit the same."""
+        if self._shadow is None:
+            return
+        fed = self.steps_since_warm - self._shadow_lead  # frames after frame 0 fed so far
+        frames = self._history[:, -(fed + 1) :]
+        if fed == 0:
+            self._shadow_origin = frames[:, 0]
+        else:
+            self._shadow, self._shadow_origin = self.inference.encoders.warm(frames)
 
     @torch.no_grad()
     def reset(self, state: CrowdState, env_mask: Tensor | None = None) -> None:
@@ -116,8 +166,16 @@ class NSPCrowdModel:
         else:
             self._history = torch.cat([self._history[:, 1:], position[:, None]], 1)
             self.steps_since_warm += 1
+            if self.incremental_warm and self.steps_since_warm >= self._shadow_lead:
+                self._feed_shadow()
             if self.steps_since_warm >= self.window:
-                self._warm(self._history)  # receding window: the last 8 frames, new origin
+                # Receding window: the last 8 frames, new origin.
+                if self._shadow is not None:  # already fed, frame by frame
+                    self.encoder_state, self.origin = self._shadow, self._shadow_origin
+                    self.steps_since_warm = 0
+                    self._shadow = self._shadow_origin = None
+                else:
+                    self._warm(self._history)
             else:
                 local = position - self.origin
                 self.encoder_state = self.inference.encoders.step(
