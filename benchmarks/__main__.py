@@ -224,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             "\nStep time, benchmark hall (200 agents per 1000 x 1000 px), median ms per 0.4 s "
             "step; K = real neighbour pairs per agent; the mean includes NSP's LSTM warm-up "
-            "every 12th step. floor = the networks' multiply-adds at the matmul peak above "
+            "(7 LSTM steps per 12-step window, fed over its last 7 steps). floor = the "
+            "networks' multiply-adds at the matmul peak above "
             "(x phys, x sim: physics and simulator medians over it; x mean: the mean over the "
             "floor with the warm-up's LSTM steps)\n"
         )

@@ -75,7 +75,8 @@ def measure_step(model: str, n_agents: int, n_envs: int) -> dict:
         "B": n_envs,
         "physics_ms": round(physics_ms, 3),
         "simulator_ms": round(simulator_ms, 3),
-        # The mean includes NSP's receding-window warm-up (8 LSTM steps every 12th step).
+        # The mean includes NSP's receding-window warm-up (7 LSTM steps per 12-step window,
+        # fed one a step over the window's last 7 steps: NSPCrowdModel.incremental_warm).
         "simulator_mean_ms": round(simulator_mean_ms, 3),
         "pairs_per_agent": round(mean_pairs / (n_agents * n_envs), 2),
         # Multiply-adds of the networks per step (ordinary step; mean with the warm-up).
