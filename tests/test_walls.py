@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import cv2
 import numpy as np
 import pytest
@@ -251,3 +253,35 @@ def test_map_border_is_solid_with_solid_walls() -> None:
     # Pressed against the border, the outward speed is gone.
     v = sim.state.velocity[0]
     assert float(v[0, 0]) == 0.0 and float(v[1, 0]) == 0.0 and float(v[2, 1]) == 0.0
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("numba") is None, reason="numba not installed (the torch path runs)"
+)
+@pytest.mark.parametrize("kind", ["pillar", "diagonal", "corner"])
+@pytest.mark.parametrize("per_agent", [False, True])
+def test_numba_projection_matches_the_torch_reference(kind: str, per_agent: bool) -> None:
+    # The compiled pass repeats the reference's float32 arithmetic: equal to its rounding
+    # (bit for bit on the hosts measured; 1e-4 px and px/s allowed, a few float32 ulps at 300 px).
+    wall = WallConstraint(wall_map(kind))
+    g = torch.Generator().manual_seed(3)
+    pos = torch.rand(2, 3000, 2, generator=g) * torch.tensor([W + 20.0, H + 20.0]) - 10.0
+    vel = 40 * torch.randn(2, 3000, 2, generator=g)
+    alive = torch.rand(2, 3000, generator=g) > 0.1
+    radius = 4 + 6 * torch.rand(2, 3000, generator=g) if per_agent else R
+    out = {}
+    for backend in ("torch", "numba"):
+        wall.backend = backend
+        out[backend] = wall.project(pos, vel, radius, alive, passes=2)
+    (p_ref, v_ref), (p_nb, v_nb) = out["torch"], out["numba"]
+    assert not torch.equal(p_ref, pos)  # discs were pushed out: the comparison has work
+    torch.testing.assert_close(p_nb, p_ref, rtol=0, atol=1e-4)
+    torch.testing.assert_close(v_nb, v_ref, rtol=0, atol=1e-4)
+    assert torch.equal(p_nb[~alive], pos[~alive])  # dead slots untouched
+
+
+def test_wall_backend_is_checked() -> None:
+    with pytest.raises(ValueError, match="backend"):
+        WallConstraint(wall_map("pillar"), backend="cuda")
+    wall = WallConstraint(wall_map("pillar"), backend="torch")
+    assert not wall._use_numba(torch.zeros(1, 1, 2), torch.zeros(1, 1, 2))

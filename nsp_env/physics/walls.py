@@ -25,11 +25,38 @@ import numpy as np
 import torch
 from torch import Tensor
 
+#: Projection back ends: "numba" (one compiled pass, `nsp_env.physics._walls_numba`), "torch"
+#: (batched tensor ops, the reference) and "auto" (numba where it is installed and applies:
+#: CPU, float32, no autograd).
+BACKENDS = ("auto", "numba", "torch")
+
+
+def _numba_kernel():
+    """The compiled projection kernel, or None when numba is not installed."""
+    try:
+        from nsp_env.physics._walls_numba import project_kernel
+    except ImportError:
+        return None
+    return project_kernel
+
 
 class WallConstraint:
-    """Signed distance field of a scene's obstacles, and the projection that uses it."""
+    """Signed distance field of a scene's obstacles, and the projection that uses it.
 
-    def __init__(self, obstacle: np.ndarray, device: str | torch.device = "cpu"):
+    ``backend`` picks how `project` runs (`BACKENDS`); both give the same result to float32
+    rounding. Set the attribute to switch later (e.g. ``sim.walls.backend = "torch"``).
+    """
+
+    def __init__(
+        self, obstacle: np.ndarray, device: str | torch.device = "cpu", backend: str = "auto"
+    ):
+        if backend not in BACKENDS:
+            raise ValueError(
+                f"unknown wall projection backend {backend!r}; choose one of {', '.join(BACKENDS)}"
+            )
+        if backend == "numba" and _numba_kernel() is None:
+            raise ImportError("backend='numba' needs numba: pip install numba (or use 'torch')")
+        self.backend = backend
         obstacle = np.asarray(obstacle, dtype=bool)
         # The map's edge is a wall too: distances are taken on the map padded with one pixel of
         # obstacle (then cropped), so a disc in the corner between a building and the edge is
@@ -126,6 +153,8 @@ class WallConstraint:
                 into another wall (concave corners). Only discs that start within reach of an
                 obstacle are looked at, in every pass.
         """
+        if self._use_numba(position, velocity):
+            return self._project_numba(position, velocity, radius_px, alive, passes)
         shape = position.shape
         flat_p, flat_v = position.reshape(-1, 2), velocity.reshape(-1, 2)
         per_agent = isinstance(radius_px, Tensor) and radius_px.dim() > 0
@@ -160,6 +189,57 @@ class WallConstraint:
         position = flat_p.index_put((rows,), p).view(shape)
         velocity = flat_v.index_put((rows,), v).view(shape)
         return position, velocity
+
+    def _use_numba(self, position: Tensor, velocity: Tensor) -> bool:
+        backend = getattr(self, "backend", "auto")  # (objects pickled before it existed)
+        if backend == "torch":
+            return False
+        applies = (
+            position.device.type == "cpu"
+            and position.dtype == velocity.dtype == self.table.dtype == torch.float32
+            and not (position.requires_grad or velocity.requires_grad)
+        )
+        if backend == "numba" and not applies:
+            raise ValueError(
+                "the numba wall projection takes float32 CPU tensors without autograd; "
+                "use WallConstraint.backend = 'torch' for others"
+            )
+        return applies and _numba_kernel() is not None
+
+    def _project_numba(
+        self,
+        position: Tensor,
+        velocity: Tensor,
+        radius_px: float | Tensor,
+        alive: Tensor,
+        passes: int,
+    ) -> tuple[Tensor, Tensor]:
+        """`project` as one compiled pass over the agents (same arithmetic as the torch path)."""
+        shape = position.shape
+        flat_p = position.detach().reshape(-1, 2).contiguous().clone()
+        flat_v = velocity.detach().reshape(-1, 2).contiguous().clone()
+        n = flat_p.shape[0]
+        if isinstance(radius_px, Tensor) and radius_px.dim() > 0:
+            radius = radius_px.to("cpu", torch.float32).broadcast_to(shape[:-1]).reshape(-1)
+            reach = radius + 1.5  # float32, as the torch path's pre-filter
+        else:
+            # A Python radius meets float32 tensors as float32 (radius + 1.5 rounded once).
+            radius = torch.full((n,), float(radius_px), dtype=torch.float32)
+            reach = torch.full((n,), float(radius_px) + 1.5, dtype=torch.float32)
+        moved = _numba_kernel()(
+            self.table.numpy(),
+            self.width,
+            self.height,
+            flat_p.numpy(),
+            flat_v.numpy(),
+            radius.contiguous().numpy(),
+            reach.contiguous().numpy(),
+            alive.reshape(-1).contiguous().numpy(),
+            int(passes),
+        )
+        if not moved:
+            return position, velocity
+        return flat_p.view(shape), flat_v.view(shape)
 
     def keep_on_map(
         self, position: Tensor, velocity: Tensor, alive: Tensor, margin_px: float = 0.5
