@@ -72,6 +72,9 @@ class ObstacleField:
         self._limit = torch.tensor([float(w), float(h)])  # (col, row) bounds of view boxes
         self.tables = torch.from_numpy(sat.reshape((h + 1) * (w + 1), -1)).to(device)
         self._weights: dict[tuple, Tensor | None] = {}
+        #: how `repulsion` runs: "auto" (numba where installed and applicable), "numba", "torch"
+        #: (the reference; tests compare).
+        self.backend = "auto"
 
     @classmethod
     def from_scene(cls, scene: Scene, device: str | torch.device = "cpu") -> ObstacleField:
@@ -123,6 +126,10 @@ class ObstacleField:
         if weights is None:  # no repelling pixels on this map (or only weak ones, weighted 0)
             return torch.zeros_like(position)
         flat = position.reshape(-1, 2)
+        k = torch.as_tensor(k_env, dtype=position.dtype, device=position.device)
+        if self._use_numba(position, velocity):
+            force = self._repulsion_numba(flat, velocity, weights, r_env, min_distance)
+            return (k.unsqueeze(-1) if k.ndim > 0 else k) * force.view(shape)
         lo, hi = self.view_box(flat.detach(), velocity.reshape(-1, 2).detach(), r_env)
         # [K, class, (n, sum x, sum y)] for the classes that have pixels.
         sums = self.box_sums(lo, hi).to(position.dtype).view(len(flat), -1, 3)
@@ -134,8 +141,45 @@ class ObstacleField:
         # A class with no pixels in the box contributes nothing (weight times count > 0).
         scale = torch.where(count > 0, weights / dist_sq, 0.0)
         force = (delta * scale).sum(1).view(shape)
-        k = torch.as_tensor(k_env, dtype=position.dtype, device=position.device)
         return (k.unsqueeze(-1) if k.ndim > 0 else k) * force
+
+    def _use_numba(self, position: Tensor, velocity: Tensor) -> bool:
+        """Whether `repulsion` takes the compiled pass (`backend`, as `WallConstraint`'s)."""
+        backend = getattr(self, "backend", "auto")  # (objects pickled before it existed)
+        if backend == "torch":
+            return False
+        applies = (
+            position.device.type == "cpu"
+            and position.dtype == velocity.dtype == torch.float32
+            and not (position.requires_grad or velocity.requires_grad)
+        )
+        if backend == "numba" and not applies:
+            raise ValueError(
+                "the numba F_env takes float32 CPU tensors without autograd; use "
+                "ObstacleField.backend = 'torch' for others"
+            )
+        return applies and _environment_kernel() is not None
+
+    def _repulsion_numba(
+        self, flat: Tensor, velocity: Tensor, weights: Tensor, r_env: float, min_distance: float
+    ) -> Tensor:
+        """F_env / k_env ``[K, 2]`` in one compiled pass (the torch path's arithmetic)."""
+        side = float(round(r_env))
+        force = torch.empty_like(flat)
+        _environment_kernel()(
+            self.tables.numpy(),
+            self.width + 1,
+            np.float32(self.width),
+            np.float32(self.height),
+            flat.contiguous().numpy(),
+            velocity.reshape(-1, 2).contiguous().numpy(),
+            np.float32(side),
+            np.float32(side // 2),
+            weights.reshape(-1).contiguous().numpy(),
+            np.float32(min_distance**2),
+            force.numpy(),
+        )
+        return force
 
     def _class_weights(
         self, lambda_weak: float, dtype: torch.dtype, device: torch.device
@@ -152,6 +196,15 @@ class ObstacleField:
                 else None
             )
         return self._weights[key]
+
+
+def _environment_kernel():
+    """The compiled F_env kernel, or None when numba is not installed."""
+    try:
+        from nsp_env.physics._compiled import environment_kernel
+    except ImportError:
+        return None
+    return environment_kernel
 
 
 @functools.lru_cache(maxsize=16)

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-#: Projection back ends: "numba" (one compiled pass, `nsp_env.physics._walls_numba`), "torch"
+#: Projection back ends: "numba" (one compiled pass, `nsp_env.physics._compiled`), "torch"
 #: (batched tensor ops, the reference) and "auto" (numba where it is installed and applies:
 #: CPU, float32, no autograd).
 BACKENDS = ("auto", "numba", "torch")
@@ -34,7 +34,7 @@ BACKENDS = ("auto", "numba", "torch")
 def _numba_kernel():
     """The compiled projection kernel, or None when numba is not installed."""
     try:
-        from nsp_env.physics._walls_numba import project_kernel
+        from nsp_env.physics._compiled import project_kernel
     except ImportError:
         return None
     return project_kernel

@@ -1,10 +1,11 @@
-"""The wall projection as one compiled pass (numba): `WallConstraint.project`'s fast path.
+"""Compiled (numba) passes of the step's small-op work: the wall projection and F_env.
 
-The torch path (`WallConstraint.project` with ``backend="torch"``) is the reference: some 60
-small tensor ops a call, 4-10 us each, for the few discs near a wall. This kernel walks the
-agents once and does the same float32 arithmetic in the same order (the bilinear corners summed
-(0, 0), (0, 1), (1, 0), (1, 1); the norm's fused multiply-add as torch's), so it agrees with the reference to
-float32 rounding; tests/test_walls.py compares both. Imported only when numba is installed.
+The torch paths (`WallConstraint.project`, `ObstacleField.repulsion` with ``backend="torch"``)
+are the reference: tens of small tensor ops a call, 4-10 us each. These kernels walk the agents
+once and do the same float32 arithmetic in the same order (sums from zero in the reference's
+order; the norm's fused multiply-add as torch's vector_norm), so they agree with the reference
+to float32 rounding (bit for bit on the hosts measured); tests compare both. Imported only when
+numba is installed.
 """
 
 from __future__ import annotations
@@ -90,3 +91,55 @@ def project_kernel(
         position[a, 0], position[a, 1] = px, py
         velocity[a, 0], velocity[a, 1] = vx, vy
     return moved
+
+
+@numba.njit(cache=True, nogil=True)
+def environment_kernel(
+    tables: np.ndarray,
+    stride: int,
+    limit_col: np.float32,
+    limit_row: np.float32,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    side: np.float32,
+    half: np.float32,
+    weights: np.ndarray,
+    min_distance_sq: np.float32,
+    force: np.ndarray,
+) -> None:
+    """F_env / k_env ``[A, 2]`` into ``force`` (`ObstacleField.repulsion`'s arithmetic).
+
+    ``tables`` are the ``[(H + 1)(W + 1), 3 C]`` int64 summed-area tables, ``weights`` the
+    ``[C]`` float32 class weights; view boxes as `ObstacleField.view_box`.
+    """
+    n_classes = weights.shape[0]
+    for a in range(position.shape[0]):
+        px, py = position[a, 0], position[a, 1]
+        box = np.zeros(4, dtype=np.int64)  # lo col, lo row, hi col, hi row
+        for d in range(2):
+            p, v = (px, velocity[a, 0]) if d == 0 else (py, velocity[a, 1])
+            limit = limit_col if d == 0 else limit_row
+            shift = side if v < 0 else (half if v == 0 else _F0)
+            start = np.floor(p) - shift
+            box[d] = int(min(max(start, _F0), limit))
+            box[2 + d] = int(min(max(start + side, _F0), limit))
+        hi_hi = box[3] * stride + box[2]
+        hi_lo = box[3] * stride + box[0]
+        lo_hi = box[1] * stride + box[2]
+        lo_lo = box[1] * stride + box[0]
+        fx, fy = _F0, _F0
+        for c in range(n_classes):
+            s = np.empty(3, dtype=np.float32)
+            for q in range(3):
+                j = 3 * c + q
+                s[q] = np.float32(
+                    tables[hi_hi, j] - tables[hi_lo, j] - tables[lo_hi, j] + tables[lo_lo, j]
+                )
+            count = s[0]
+            dx = px - (s[1] / max(count, _F1) + _HALF)
+            dy = py - (s[2] / max(count, _F1) + _HALF)
+            dist_sq = max(dx * dx + dy * dy, min_distance_sq)
+            scale = weights[c] / dist_sq if count > _F0 else _F0
+            fx += dx * scale
+            fy += dy * scale
+        force[a, 0], force[a, 1] = fx, fy
