@@ -25,11 +25,38 @@ import numpy as np
 import torch
 from torch import Tensor
 
+#: Projection back ends: "numba" (one compiled pass, `nsp_env.physics._compiled`), "torch"
+#: (batched tensor ops, the reference) and "auto" (numba where it is installed and applies:
+#: CPU, float32, no autograd).
+BACKENDS = ("auto", "numba", "torch")
+
+
+def _numba_kernel():
+    """The compiled projection kernel, or None when numba is not installed."""
+    try:
+        from nsp_env.physics._compiled import project_kernel
+    except ImportError:
+        return None
+    return project_kernel
+
 
 class WallConstraint:
-    """Signed distance field of a scene's obstacles, and the projection that uses it."""
+    """Signed distance field of a scene's obstacles, and the projection that uses it.
 
-    def __init__(self, obstacle: np.ndarray, device: str | torch.device = "cpu"):
+    ``backend`` picks how `project` runs (`BACKENDS`); both give the same result to float32
+    rounding. Set the attribute to switch later (e.g. ``sim.walls.backend = "torch"``).
+    """
+
+    def __init__(
+        self, obstacle: np.ndarray, device: str | torch.device = "cpu", backend: str = "auto"
+    ):
+        if backend not in BACKENDS:
+            raise ValueError(
+                f"unknown wall projection backend {backend!r}; choose one of {', '.join(BACKENDS)}"
+            )
+        if backend == "numba" and _numba_kernel() is None:
+            raise ImportError("backend='numba' needs numba: pip install numba (or use 'torch')")
+        self.backend = backend
         obstacle = np.asarray(obstacle, dtype=bool)
         # The map's edge is a wall too: distances are taken on the map padded with one pixel of
         # obstacle (then cropped), so a disc in the corner between a building and the edge is
@@ -83,7 +110,9 @@ class WallConstraint:
         x = position[..., 0].clamp(0.0, float(self.width)) - 0.5
         y = position[..., 1].clamp(0.0, float(self.height)) - 0.5
         c0, r0 = torch.floor(x), torch.floor(y)
-        fx, fy = (x - c0).to(self.table.dtype), (y - r0).to(self.table.dtype)
+        fx, fy = x - c0, y - r0
+        if fx.dtype != self.table.dtype:  # (a no-op .to is still an ATen call on the hot path)
+            fx, fy = fx.to(self.table.dtype), fy.to(self.table.dtype)
         # The four corners (r0 + dr, c0 + dc), dr, dc in {0, 1}, as [..., 2, 2] flat indices.
         rows = torch.stack([r0, r0 + 1], -1).clamp_(0, self.height - 1).to(torch.int64)
         cols = torch.stack([c0, c0 + 1], -1).clamp_(0, self.width - 1).to(torch.int64)
@@ -124,6 +153,8 @@ class WallConstraint:
                 into another wall (concave corners). Only discs that start within reach of an
                 obstacle are looked at, in every pass.
         """
+        if self._use_numba(position, velocity):
+            return self._project_numba(position, velocity, radius_px, alive, passes)
         shape = position.shape
         flat_p, flat_v = position.reshape(-1, 2), velocity.reshape(-1, 2)
         per_agent = isinstance(radius_px, Tensor) and radius_px.dim() > 0
@@ -159,6 +190,57 @@ class WallConstraint:
         velocity = flat_v.index_put((rows,), v).view(shape)
         return position, velocity
 
+    def _use_numba(self, position: Tensor, velocity: Tensor) -> bool:
+        backend = getattr(self, "backend", "auto")  # (objects pickled before it existed)
+        if backend == "torch":
+            return False
+        applies = (
+            position.device.type == "cpu"
+            and position.dtype == velocity.dtype == self.table.dtype == torch.float32
+            and not (position.requires_grad or velocity.requires_grad)
+        )
+        if backend == "numba" and not applies:
+            raise ValueError(
+                "the numba wall projection takes float32 CPU tensors without autograd; "
+                "use WallConstraint.backend = 'torch' for others"
+            )
+        return applies and _numba_kernel() is not None
+
+    def _project_numba(
+        self,
+        position: Tensor,
+        velocity: Tensor,
+        radius_px: float | Tensor,
+        alive: Tensor,
+        passes: int,
+    ) -> tuple[Tensor, Tensor]:
+        """`project` as one compiled pass over the agents (same arithmetic as the torch path)."""
+        shape = position.shape
+        flat_p = position.detach().reshape(-1, 2).contiguous().clone()
+        flat_v = velocity.detach().reshape(-1, 2).contiguous().clone()
+        n = flat_p.shape[0]
+        if isinstance(radius_px, Tensor) and radius_px.dim() > 0:
+            radius = radius_px.to("cpu", torch.float32).broadcast_to(shape[:-1]).reshape(-1)
+            reach = radius + 1.5  # float32, as the torch path's pre-filter
+        else:
+            # A Python radius meets float32 tensors as float32 (radius + 1.5 rounded once).
+            radius = torch.full((n,), float(radius_px), dtype=torch.float32)
+            reach = torch.full((n,), float(radius_px) + 1.5, dtype=torch.float32)
+        moved = _numba_kernel()(
+            self.table.numpy(),
+            self.width,
+            self.height,
+            flat_p.numpy(),
+            flat_v.numpy(),
+            radius.contiguous().numpy(),
+            reach.contiguous().numpy(),
+            alive.reshape(-1).contiguous().numpy(),
+            int(passes),
+        )
+        if not moved:
+            return position, velocity
+        return flat_p.view(shape), flat_v.view(shape)
+
     def keep_on_map(
         self, position: Tensor, velocity: Tensor, alive: Tensor, margin_px: float = 0.5
     ) -> tuple[Tensor, Tensor]:
@@ -168,7 +250,10 @@ class WallConstraint:
         Only the centre is kept on the map: the distance field, which treats the edge as a
         wall, keeps the disc itself off the edge wherever the free space leaves it room.
         """
-        high = self._size.to(position.device, position.dtype) - margin_px
+        size = self._size
+        if size.dtype != position.dtype or size.device != position.device:
+            size = self._size = size.to(position.device, position.dtype)
+        high = size - margin_px
         clamped = torch.minimum(position.clamp_min(margin_px), high)
         moved = (clamped != position) & alive.unsqueeze(-1)
         if not bool(moved.any()):
