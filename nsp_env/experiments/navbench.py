@@ -2,9 +2,18 @@
 social navigation metrics (`nsp_env.metrics.episode`), summarised per (scene, controller) as the
 mean and a 95 % interval (Wilson score for rates, Student t for the rest).
 
-Every controller walks the same episodes: one env per scene, ``reset(seed=s)`` for the seeds
-``first_seed .. first_seed + episodes - 1``, so the start, the goal and the crowd's start are
-the same for all controllers (the crowd then reacts to what the agent does).
+Every controller walks the same episodes: the seeds ``first_seed .. first_seed + episodes - 1``
+give the start, the goal and the crowd's start, the same for all controllers (the crowd then
+reacts to what the agent does). Two tasks:
+
+* ``social`` (default): the social-navigation task that RL trains on (`CrowdNavVectorEnv`'s
+  default: egocentric goal-frame observations and actions, `RewardConfig.crowdnav`, the
+  background keeps its density). All episodes of a cell run as one batch of B environments in
+  one tensor step; environment i starts from seed ``first_seed + i`` (the vector env's seeds),
+  whatever the batch. Controllers that act in world axes have their actions turned into the
+  goal frame (`nsp_env.env.observation.to_frame`).
+* ``classic``: one `CrowdNavEnv` (world-axes observations and actions) per scene,
+  ``reset(seed=s)`` episode after episode.
 """
 
 from __future__ import annotations
@@ -53,6 +62,8 @@ class NavbenchSettings:
     background: str | None = None  # None: nsp when shipped, else sf25
     max_steps: int = 150
     data_root: str | None = None
+    task: str = "social"  # or "classic" (module docstring)
+    batch: int = 100  # social task: episodes per batched step (memory, not results)
 
     @property
     def seeds(self) -> list[int]:
@@ -75,6 +86,71 @@ def run_episodes(
                 break
         rows.append({"seed": seed, **info["episode_metrics"]})
     return rows
+
+
+def evaluation_env(num_envs: int, **kwargs: Any) -> Any:
+    """A `CrowdNavVectorEnv` of ``num_envs`` environments that does not autoreset: an ended
+    episode's environment keeps its final state in ``sim.state`` after the step (navbench
+    records that frame), and its later steps are ignored."""
+    from nsp_env.env.vector_env import CrowdNavVectorEnv
+
+    class EvaluationVectorEnv(CrowdNavVectorEnv):
+        _resetting = False
+
+        def reset(self, **kw: Any):  # type: ignore[override]
+            self._resetting = True
+            try:
+                return super().reset(**kw)
+            finally:
+                self._resetting = False
+
+        def _restart(self, done):  # only reset() starts episodes
+            if self._resetting:
+                super()._restart(done)
+
+    return EvaluationVectorEnv(num_envs, **kwargs)
+
+
+def run_social_episodes(
+    env: Any, controller: Any, seeds: Sequence[int], on_step: Callable[[], None] | None = None
+) -> list[dict[str, float]]:
+    """The social task's metrics of ``len(seeds)`` episodes run as one batch of
+    ``env.num_envs`` (= len(seeds)) environments of an `evaluation_env`; environment i starts
+    from ``seeds[i]``. World-axes controllers' actions are turned into the goal frame."""
+    import numpy as np
+    import torch
+
+    from nsp_env.env.observation import goal_frame, to_frame
+    from nsp_env.metrics.recorder import EpisodeRecorder
+
+    seeds = [int(s) for s in seeds]
+    if env.num_envs != len(seeds):
+        raise ValueError(f"{len(seeds)} seeds for an env of {env.num_envs} environments")
+    obs, _ = env.reset(seed=seeds)
+    controller.reset_batch(env, seeds)
+    recorder = EpisodeRecorder(0)
+    recorder.start(env.sim)
+    b, n = env.num_envs, env.config.n_agents
+    running = np.ones(b, bool)
+    success = np.zeros(b, bool)
+    truncated_at_end = np.zeros(b, bool)
+    contact = torch.zeros(b, n, dtype=torch.bool)
+    while running.any():
+        action = np.asarray(controller.act_batch(obs, env), dtype=np.float32)
+        if controller.frame == "world":
+            axis = goal_frame(env.sim.state, 0)
+            action = to_frame(torch.as_tensor(action, device=env.device), axis).cpu().numpy()
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated | truncated
+        contact[:, 0] = torch.as_tensor(info["collision"])
+        recorder.record(env.sim, contact, torch.as_tensor(done & running))
+        success |= running & terminated & info["arrived"]
+        truncated_at_end |= running & truncated
+        running &= ~done
+        if on_step is not None:
+            on_step()
+    rows = recorder.finish(torch.as_tensor(success), torch.as_tensor(truncated_at_end))
+    return [{"seed": s, **row} for s, row in zip(seeds, rows, strict=True)]
 
 
 #: Metrics that are 0/1 per episode: their interval is Wilson's.
@@ -108,27 +184,44 @@ def run_navbench(
     from tqdm import tqdm
 
     from nsp_env.env.crowdnav import CrowdNavEnv, default_background_policy
+    from nsp_env.errors import ConfigError
     from nsp_env.experiments.controllers import controller_label, make_controller
 
+    if settings.task not in ("social", "classic"):
+        raise ConfigError(f"unknown navbench task {settings.task!r}; choose social or classic")
     controllers = {name: make_controller(name) for name in settings.controllers}  # fail early
     background = settings.background or default_background_policy()
     seeds = settings.seeds
+    social = settings.task == "social"
     budget = len(settings.scenes) * len(controllers) * len(seeds) * settings.max_steps
     bar = tqdm(total=budget, desc="navbench steps (at most)", disable=not progress, leave=False)
     results = []
+    chunks = [seeds[i : i + settings.batch] for i in range(0, len(seeds), settings.batch)]
     for scene in settings.scenes:
-        env = CrowdNavEnv(
-            scene=scene,
-            n_background=settings.n_background,
-            background_policy=background,
-            max_steps=settings.max_steps,
-            data_root=settings.data_root,
-        )
+        common = {
+            "scene": scene,
+            "n_background": settings.n_background,
+            "background_policy": background,
+            "max_steps": settings.max_steps,
+            "data_root": settings.data_root,
+        }
+        if social:
+            env = {len(c): evaluation_env(len(c), **common) for c in chunks}
+        else:
+            env = CrowdNavEnv(**common)
         for name, controller in controllers.items():
             bar.set_postfix_str(f"{scene} {name}")
             start = time.perf_counter()
             done_before = bar.n
-            rows = run_episodes(env, controller, seeds, on_step=lambda: bar.update(1))
+            if social:
+                rows = []
+                for chunk in chunks:
+                    per_step = len(chunk)
+                    rows += run_social_episodes(
+                        env[len(chunk)], controller, chunk, lambda k=per_step: bar.update(k)
+                    )
+            else:
+                rows = run_episodes(env, controller, seeds, on_step=lambda: bar.update(1))
             # The bar counts the step budget; episodes that end early skip their rest.
             bar.update(len(seeds) * settings.max_steps - (bar.n - done_before))
             wall = time.perf_counter() - start
@@ -146,7 +239,8 @@ def run_navbench(
             )
             if not progress:
                 log(f"{scene} {name}: {len(rows)} episodes, {wall:.0f} s")
-        env.close()
+        for e in env.values() if social else [env]:
+            e.close()
     bar.close()
     return {
         "settings": {**dataclasses.asdict(settings), "background": background, "seeds": seeds},
