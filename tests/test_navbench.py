@@ -102,7 +102,7 @@ def test_navbench_cli_smoke(tmp_path):
     out = tmp_path / "nb"
     result = subprocess.run(
         [
-            sys.executable, "-m", "nsp_env.cli", "--threads", "1", "navbench",
+            sys.executable, "-m", "nsp_env.cli", "--threads", "1", "navbench", "--task", "classic",
             "--scenes", "corridor", "--controllers", "p,random,navbench_controller:brake",
             "--episodes", "2", "--n-background", "3", "--max-steps", "6",
             "--background", "sf25", "--out", str(out), "--no-progress",

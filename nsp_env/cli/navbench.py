@@ -148,7 +148,15 @@ def docs_block(report: dict, command: str | None) -> str:
     """The docs' tables: the headline metrics with intervals, then the other metrics' means."""
     from nsp_env.experiments.navbench import TABLE_COLUMNS, format_table
 
-    head = {"success", "human_collision", "obstacle_collision", "timeout", "time_to_goal_s", "spl"}
+    head = {
+        "success",
+        "collision",
+        "human_collision",
+        "obstacle_collision",
+        "timeout",
+        "time_to_goal_s",
+        "spl",
+    }
     first = [c for c in TABLE_COLUMNS if c[0] in head]
     rest = [c for c in TABLE_COLUMNS if c[0] not in head]
     s = report["settings"]

@@ -32,6 +32,7 @@ from nsp_env.metrics.summary import mean_interval, rate_interval
 #: Columns of the printed table: (metric, header, format).
 TABLE_COLUMNS = (
     ("success", "success", "{:.2f}"),
+    ("collision", "contact (any)", "{:.2f}"),
     ("human_collision", "collision (human)", "{:.2f}"),
     ("obstacle_collision", "collision (obstacle)", "{:.2f}"),
     ("timeout", "timeout", "{:.2f}"),
