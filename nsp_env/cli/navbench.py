@@ -134,14 +134,17 @@ def write_docs(path: Path, block: str) -> None:
     from nsp_env.errors import ConfigError
 
     text = path.read_text()
-    start, end = text.find(DOCS_BEGIN), text.find(DOCS_END)
-    if start < 0 or end < start:
+    # The markers on lines of their own (prose may quote them).
+    lines = text.splitlines(keepends=True)
+    begin = [i for i, line in enumerate(lines) if line.strip() == DOCS_BEGIN]
+    end_at = [i for i, line in enumerate(lines) if line.strip() == DOCS_END]
+    if len(begin) != 1 or len(end_at) != 1 or end_at[0] < begin[0]:
         raise ConfigError(
-            f"{path} has no {DOCS_BEGIN} ... {DOCS_END} block; add the two marker lines where "
-            "the table belongs"
+            f"{path} needs exactly one {DOCS_BEGIN} line followed by one {DOCS_END} line; add "
+            "the two marker lines where the table belongs"
         )
-    head = text[: start + len(DOCS_BEGIN)]
-    path.write_text(head + "\n" + block.strip() + "\n" + text[end:])
+    head, tail = "".join(lines[: begin[0] + 1]), "".join(lines[end_at[0] :])
+    path.write_text(head + block.strip() + "\n" + tail)
 
 
 def docs_block(report: dict, command: str | None) -> str:
