@@ -1,11 +1,15 @@
-"""Train Stable-Baselines3 PPO on ``nsp_env/CrowdNav-v0`` and compare it with crowd-model agents.
+"""Train Stable-Baselines3 PPO on the CrowdNav task and compare it with crowd-model agents.
 
 One learned pedestrian crosses a crowd driven by the background policy (NSP when its checkpoint
-is shipped, else the hand-tuned social force sf25). After training, the PPO agent and agents
-driven by the crowd models' own forces (NSP-SFM and the social force, through the same action
-path: the a_max box and the speed limit) walk the same evaluation episodes (same seeds, so the
-same starts, goals and crowd), and a markdown table reports success rate, collision rate and
-mean time to goal.
+is shipped, else the hand-tuned social force sf25). PPO trains through the vector env: B
+environments of ``nsp_env/CrowdNav-v0`` in one batched simulator step (`CrowdNavVectorEnv`,
+handed to SB3 by `CrowdNavSB3VecEnv`), on `CrowdNavEnv`'s own task (world-axes observations,
+the default `RewardConfig`; ``VecNormalize`` scales them, and a small wrapper maps PPO's
+[-1, 1] actions to the acceleration box). After training, the PPO agent and agents driven by
+the crowd models' own forces (NSP-SFM and the social force, through the same action path: the
+a_max box and the speed limit) walk the same evaluation episodes of one `CrowdNavEnv` (same
+seeds, so the same starts, goals and crowd), and a markdown table reports success rate,
+collision rate and mean time to goal.
 
     pip install -e ".[rl]"
     python examples/sb3_crowdnav.py --background sf25  # docs/crowdnav.md's table
@@ -23,14 +27,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import gymnasium
 import numpy as np
 import torch
 
-import nsp_env  # noqa: F401 - registers nsp_env/CrowdNav-v0
 from nsp_env.cli.smoke import parse_with_smoke
+from nsp_env.env import CrowdConfig, CrowdNavVectorEnv
 from nsp_env.env.crowdnav import CrowdNavEnv, default_background_policy
-from nsp_env.env.registration import CROWDNAV_ID
 
 Act = Callable[[np.ndarray, CrowdNavEnv], np.ndarray]
 
@@ -52,7 +54,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="background crowd model: nsp, sf25, sf50 (default: nsp if shipped, else sf25)",
     )
     p.add_argument("--max-steps", type=int, default=150, help="episode limit, steps of 0.4 s")
-    p.add_argument("--n-envs", type=int, default=4, help="parallel training envs (in-process)")
+    p.add_argument("--n-envs", type=int, default=16, help="B, training envs in one batched step")
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation seed")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
@@ -60,12 +62,40 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def env_kwargs(args: argparse.Namespace) -> dict:
+    """Training (vector env) and evaluation (single env) share these, so the task is one."""
     return {
         "scene": args.scene,
         "n_background": args.n_background,
         "background_policy": args.background,
         "max_steps": args.max_steps,
+        # CrowdNavEnv's task (the vector env defaults to the egocentric social-navigation one)
+        "config": CrowdConfig(on_goal="respawn"),
     }
+
+
+def unit_action_venv(venv):
+    """``venv`` with actions in [-1, 1]^2 (PPO's Gaussian policy works there) scaled to the
+    env's acceleration box [-a, a] m/s^2: ``RescaleAction`` for a VecEnv."""
+    import gymnasium
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    high = venv.action_space.high.astype(np.float32)
+    unit = gymnasium.spaces.Box(-1.0, 1.0, high.shape, np.float32)
+
+    class _UnitActions(VecEnvWrapper):
+        def __init__(self) -> None:
+            super().__init__(venv, action_space=unit)
+
+        def step_async(self, actions: np.ndarray) -> None:
+            self.venv.step_async(np.clip(actions, -1.0, 1.0) * high)
+
+        def step_wait(self):
+            return self.venv.step_wait()
+
+        def reset(self):
+            return self.venv.reset()
+
+    return _UnitActions()
 
 
 class LearningCurve:
@@ -103,21 +133,13 @@ class LearningCurve:
 
 def train(args: argparse.Namespace, curve: LearningCurve):
     from stable_baselines3 import PPO
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    venv = make_vec_env(
-        CROWDNAV_ID,
-        n_envs=args.n_envs,
-        seed=args.seed,
-        env_kwargs=env_kwargs(args),
-        # PPO's Gaussian policy works on [-1, 1]; the env's actions are m/s^2 in [-a, a].
-        wrapper_class=gymnasium.wrappers.RescaleAction,
-        wrapper_kwargs={
-            "min_action": np.full(2, -1.0, np.float32),
-            "max_action": np.full(2, 1.0, np.float32),
-        },
-    )
+    from nsp_env.env.sb3_vec_env import CrowdNavSB3VecEnv
+
+    # B environments in one batched simulator step; PPO seeds environment i with seed + i.
+    venv = CrowdNavSB3VecEnv(CrowdNavVectorEnv(args.n_envs, **env_kwargs(args)))
+    venv = unit_action_venv(VecMonitor(venv))
     venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=0.99)
     n_steps = int(max(16, min(256, args.timesteps // args.n_envs)))
     model = PPO(
