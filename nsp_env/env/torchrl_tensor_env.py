@@ -57,9 +57,11 @@ class CrowdTensorTorchRLEnv(EnvBase):
         self.observation_spec = Composite(
             {
                 GROUP: Composite(
-                    observation=obs, collision=flag(b, k, 1), is_success=flag(b, k, 1),
+                    observation=obs,
+                    collision=flag(b, k, 1),
+                    is_success=flag(b, k, 1),
                     shape=(b, k),
-                )  # fmt: skip
+                )
             },
             shape=(b,),
         )
@@ -76,9 +78,11 @@ class CrowdTensorTorchRLEnv(EnvBase):
                 "terminated": flag(b, 1),
                 "truncated": flag(b, 1),
                 GROUP: Composite(
-                    done=flag(b, k, 1), terminated=flag(b, k, 1), truncated=flag(b, k, 1),
+                    done=flag(b, k, 1),
+                    terminated=flag(b, k, 1),
+                    truncated=flag(b, k, 1),
                     shape=(b, k),
-                ),  # fmt: skip
+                ),
             },
             shape=(b,),
         )
