@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
+import torch
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 from nsp_env import crowd_v0
@@ -153,6 +154,38 @@ def test_goal_termination_removes_agent() -> None:
             assert rewards["ped_0"] > env.config.reward.goal * 0.9
             break
     assert done and env.agents == []
+
+
+def _arrivals_soon(background_on_goal: str | None):
+    """Four pedestrians (two learned) 1 m short of their goals, 30 steps on."""
+    config = CrowdConfig(n_agents=4, max_steps=50, background_on_goal=background_on_goal)
+    env = crowd_v0.parallel_env(scene="plaza", learned_agents=2, config=config, crowd_model="sf25")
+    env.reset(seed=0)
+    start = env.sim.state.position[0].clone()
+    offset = torch.tensor([1.0 / env.scene.metres_per_pixel, 0.0])
+    env.reset(seed=0, options={"positions_px": start, "goals_px": start + offset})
+    arrived = torch.zeros(4, dtype=torch.bool)
+    mpp = env.scene.metres_per_pixel
+    for _ in range(30):
+        if env.agents:  # the learned pair steers at its goals (0.8 m/s along +x)
+            v_x = env.sim.state.velocity[0, :2, 0] * mpp
+            env.step({a: np.array([2.0 * float(v_x[int(a[4:])] < 0.8), 0.0]) for a in env.agents})
+            outcome = env._last_outcome
+        else:  # they left: the background walks on, stepped by the simulator
+            outcome = env.sim.step()
+        arrived |= outcome.arrived[0]
+    return env, arrived
+
+
+def test_background_keeps_its_density_by_default() -> None:
+    env, arrived = _arrivals_soon(None)
+    assert env.config.background_on_goal == "respawn"
+    assert arrived.all()  # learned and background pedestrians all reached their goals
+    assert env.agents == []  # the learned ones left (on_goal="leave")
+    alive = env.sim.state.alive[0]
+    assert alive.tolist() == [False, False, True, True]  # the background walks on
+    old, arrived = _arrivals_soon("leave")  # the behaviour before: everybody leaves
+    assert arrived.all() and not old.sim.state.alive.any()
 
 
 def test_truncation_at_step_limit() -> None:

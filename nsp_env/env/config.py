@@ -130,6 +130,11 @@ class CrowdConfig:
             behaviour before swept arrival); `nsp_env.task.arrival`.
         on_goal: "leave" (the agent terminates and leaves the scene) or "respawn" (it gets a new
             goal and walks on; for long runs).
+        background_on_goal: the same choice for background agents (those not following the
+            step's ``control``); None: the env's default. `CrowdEnv` makes that "respawn", so
+            its background crowd keeps its density while learned agents leave (``"leave"``
+            is the behaviour before); the simulator on its own (`CrowdSimulator`, the density
+            experiment) treats None as ``on_goal``, every agent alike.
         max_acceleration_mps2: bound of the action space (acceleration), m/s^2.
         action_out_of_bounds: "clip" finite out-of-bound actions to the bounds (counted in
             ``infos``) or "error".
@@ -160,6 +165,7 @@ class CrowdConfig:
     goal_radius_m: float = 0.6
     arrival: Literal["swept", "endpoint"] = "swept"
     on_goal: Literal["leave", "respawn"] = "leave"
+    background_on_goal: Literal["leave", "respawn"] | None = None
     max_acceleration_mps2: float = 5.0
     action_out_of_bounds: Literal["clip", "error"] = "clip"
     max_desired_speed_mps: float | None = 2.5
@@ -180,6 +186,11 @@ class CrowdConfig:
         check_count(self.max_steps, "max_steps")
         if self.on_goal not in ("leave", "respawn"):
             raise ConfigError(f"on_goal must be 'leave' or 'respawn', got {self.on_goal!r}")
+        if self.background_on_goal not in (None, "leave", "respawn"):
+            raise ConfigError(
+                "background_on_goal must be 'leave', 'respawn' or None (the env's default), "
+                f"got {self.background_on_goal!r}"
+            )
         if self.arrival not in ("swept", "endpoint"):
             raise ConfigError(f"arrival must be 'swept' or 'endpoint', got {self.arrival!r}")
         if self.action_out_of_bounds not in ("clip", "error"):

@@ -23,8 +23,11 @@ Reward
     progress towards the goal (per metre) + collision penalty (per step in contact) + goal
     bonus, weights in `RewardConfig`.
 Termination / truncation
-    an agent terminates on reaching its goal (within ``goal_radius_m``) and leaves ``agents``;
-    all agents are truncated after ``max_steps`` steps.
+    an agent terminates on reaching its goal (within ``goal_radius_m``) and leaves ``agents``
+    (``CrowdConfig.on_goal="leave"``, the default; "respawn": it walks on to a new goal); all
+    agents are truncated after ``max_steps`` steps. Background agents that arrive walk on to
+    new goals, so the crowd keeps its density (``background_on_goal="respawn"``, the default
+    here; "leave" for the behaviour before).
 Info (per agent)
     ``forces``: this step's F_goal, F_col, F_env in m/s^2; ``colliding``, ``arrived``,
     ``action_clipped``.
@@ -132,7 +135,8 @@ class CrowdEnv(ParallelEnv):
             or a list of indices; the rest are background agents driven inside the environment
             by ``background_policy`` (else by ``crowd_model``'s forces). They never appear in
             the agent dicts but are real neighbours and colliders of everyone.
-        config: episode configuration; defaults to `CrowdConfig` with ``n_agents``.
+        config: episode configuration; defaults to `CrowdConfig` with ``n_agents``. Its
+            ``background_on_goal=None`` becomes "respawn" (the background keeps its density).
         crowd_model: source of tau, k_nj, k_env, or its name (``"sf25"``, ``"sf50"``,
             ``"nsp"``, ``"nsp:<checkpoint>"``, see `nsp_env.crowd_models`); when None (and no
             ``background_policy``), the shipped NSP checkpoint, or the hand-tuned social force
@@ -168,6 +172,10 @@ class CrowdEnv(ParallelEnv):
         # A misspelt keyword (num_agents) gets a "did you mean", not Python's bare TypeError.
         check_keywords(CrowdEnv.__init__, unknown, {"num_agents": "n_agents"})
         config = config or CrowdConfig()
+        if config.background_on_goal is None:
+            # The background crowd keeps its density by default: its arrivals walk on to new
+            # goals whatever the learned agents do (background_on_goal="leave": as before).
+            config = dataclasses.replace(config, background_on_goal="respawn")
         if n_agents is not None:
             config = dataclasses.replace(config, n_agents=check_count(n_agents, "n_agents"))
         learned = _resolve_learned(learned_agents, config.n_agents)  # fail before any loading

@@ -619,6 +619,7 @@ class CrowdSimulator:
         state = self._require_state()
         cfg, mpp = self.config, self.metres_per_pixel
         before = state
+        learned = self._following_control(state, control, controlled)
         if self.background_policy is not None:
             control, controlled, alpha = self._background(state, control, controlled, alpha)
         steer = self._steering(state)
@@ -665,12 +666,14 @@ class CrowdSimulator:
             (dist_before - dist_after) * mpp, colliding, arrived, before.alive, cfg.reward
         )
 
-        if cfg.on_goal == "leave":
-            terminated = arrived
-            new = new.replace(alive=new.alive & ~arrived)
-        else:
-            terminated = torch.zeros_like(arrived)
-            new = self._respawn_goals(new, arrived)
+        background_rule = cfg.background_on_goal or cfg.on_goal
+        if background_rule == cfg.on_goal:  # one rule for every agent
+            leaving = arrived if cfg.on_goal == "leave" else torch.zeros_like(arrived)
+        else:  # e.g. learned agents leave, the background walks on and keeps the density
+            leaving = arrived & (learned if cfg.on_goal == "leave" else ~learned)
+        terminated = leaving
+        new = new.replace(alive=new.alive & ~leaving)
+        new = self._respawn_goals(new, arrived & ~leaving)
         stuck = self.stuck_detector.update(new.position, new.alive & ~arrived)
         # Count onsets: without replanning an agent stays stuck for many steps.
         self.stuck_total += (stuck & ~self._stuck_before).sum(-1)
@@ -725,6 +728,18 @@ class CrowdSimulator:
         )
         time_left = torch.where(direct, state.time_left, path / speed)
         return state.replace(goal=subgoal, time_left=time_left)
+
+    @staticmethod
+    def _following_control(
+        state: CrowdState, control: Tensor | None, controlled: Tensor | None
+    ) -> Tensor:
+        """``[B, N]`` bool: the agents that follow the caller's ``control`` this step (the
+        learned ones); the others are the background (`CrowdConfig.background_on_goal`)."""
+        if control is None:
+            return torch.zeros_like(state.alive)
+        if controlled is None:
+            return torch.ones_like(state.alive)
+        return controlled
 
     def _background(
         self,
