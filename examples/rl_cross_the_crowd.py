@@ -70,8 +70,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def evaluate_in_crowd(env_kwargs: dict, slots: list[int], seeds: list[int]) -> dict:
     """The same slots as ordinary crowd members: ``learned_agents=0``, the background policy
-    drives everyone; metrics as `evaluate` (contact and arrival while the agent is in the scene).
-    """
+    drives everyone; metrics as `evaluate` (contact and arrival while the agent is in the scene:
+    a slot's episode ends at its first arrival, as a learned agent's does, although the crowd
+    member walks on to a new goal, ``background_on_goal="respawn"``)."""
     env = make_crowd_env(**{**env_kwargs, "learned_agents": 0})
     sim, dt = env.sim, env.config.dt
     index = torch.tensor(slots)
@@ -82,7 +83,7 @@ def evaluate_in_crowd(env_kwargs: dict, slots: list[int], seeds: list[int]) -> d
         contact = np.zeros(len(slots), int)
         step = 0
         while True:
-            alive = sim.state.alive[0, index].numpy()
+            alive = sim.state.alive[0, index].numpy() & np.isnan(arrived_at)
             if not alive.any():
                 break
             outcome = sim.step()
