@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> dict:
             "seconds": round(time.perf_counter() - start, 1),
         }
         history.append(row)
-        print(json.dumps(row))
+        print(json.dumps(row), flush=True)
     collector.shutdown()
     args.out.mkdir(parents=True, exist_ok=True)
     torch.save(actor.state_dict(), args.out / "policy.pt")

@@ -72,16 +72,33 @@ class NSPCrowdModel:
 
     @torch.no_grad()
     def reset(self, state: CrowdState, env_mask: Tensor | None = None) -> None:
-        """Warm up on a straight-line history at each agent's start velocity."""
+        """Warm up on a straight-line history at each agent's start velocity: every agent's, or
+        only the agents of the environments in ``env_mask`` ``[B]`` (a vector env's autoreset),
+        the others keeping their LSTM state and history."""
         position = state.position.reshape(-1, 2)
         velocity = state.velocity.reshape(-1, 2)
-        history = straight_history(position, velocity, self.config.obs_len, self.config.dt)
-        if env_mask is not None and self._history is not None:
-            keep = ~env_mask.repeat_interleave(state.n_agents)
-            history = torch.where(keep[:, None, None], self._history, history)
+        a = position.shape[0]
+        if env_mask is None or self._history is None or self._history.shape[0] != a:
+            self._history = straight_history(
+                position, velocity, self.config.obs_len, self.config.dt
+            )
+            self._warm(self._history)
+            self._fresh = True  # the current state is the history's last frame, already fed
+            return
+        rows = env_mask.to(torch.bool).repeat_interleave(state.n_agents)
+        fresh = straight_history(
+            position[rows], velocity[rows], self.config.obs_len, self.config.dt
+        )
+        (h, c), origin = self.inference.encoders.warm(fresh)
+        history, self.origin = self._history.clone(), self.origin.clone()
+        history[rows], self.origin[rows] = fresh, origin
         self._history = history
-        self._warm(history)
-        self._fresh = True  # the current state is the history's last frame, already fed
+        self.encoder_state = tuple(x.clone() for x in self.encoder_state)
+        self.encoder_state[0][:, rows], self.encoder_state[1][:, rows] = h, c
+        # Only these rows' current state is their history's last frame, already fed (True:
+        # every row's, still). The receding-window re-warm stays on the batch's one schedule.
+        if self._fresh is not True:
+            self._fresh = rows if self._fresh is False else self._fresh | rows
 
     @torch.no_grad()
     def warm_start(self, histories: Tensor, state: CrowdState) -> None:
@@ -111,9 +128,21 @@ class NSPCrowdModel:
             self.reset(state)
         position = state.position.reshape(-1, 2)
         velocity = state.velocity.reshape(-1, 2)
-        if self._fresh:
-            self._fresh = False
-        else:
+        fresh, self._fresh = self._fresh, False
+        if isinstance(fresh, Tensor):  # some environments restarted: they skip one frame
+            stale = ~fresh
+            moved = torch.cat([self._history[:, 1:], position[:, None]], 1)
+            self._history = torch.where(stale[:, None, None], moved, self._history)
+            self.steps_since_warm += 1
+            if self.steps_since_warm >= self.window:
+                self._warm(self._history)
+            else:
+                local = position - self.origin
+                h, c = self.inference.encoders.step(local, velocity, self.encoder_state)
+                old_h, old_c = self.encoder_state
+                keep = fresh[None, :, None]
+                self.encoder_state = torch.where(keep, old_h, h), torch.where(keep, old_c, c)
+        elif not fresh:
             self._history = torch.cat([self._history[:, 1:], position[:, None]], 1)
             self.steps_since_warm += 1
             if self.steps_since_warm >= self.window:
