@@ -58,12 +58,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--scene", default="plaza")
     p.add_argument("--max-steps", type=int, default=150, help="crowd episode, steps of 0.4 s")
     p.add_argument("--steps", type=int, default=32, help="collector steps per batch")
-    p.add_argument("--iterations", type=int, default=300, help="PPO iterations")
+    p.add_argument("--iterations", type=int, default=120, help="PPO iterations")
     p.add_argument("--epochs", type=int, default=4, help="passes over each batch")
     p.add_argument("--minibatches", type=int, default=4, help="minibatches per pass")
     p.add_argument("--critic", choices=("mappo", "ippo"), default="mappo",
                    help="mappo: critic sees the whole group; ippo: each agent's own")  # fmt: skip
-    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument(
+        "--lr", type=float, default=1e-4, help="Adam step (3e-4 collapsed after ~35 iterations)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--out", type=Path, default=Path("torchrl_mappo"))
