@@ -78,7 +78,8 @@ class NSPCrowdModel:
         position = state.position.reshape(-1, 2)
         velocity = state.velocity.reshape(-1, 2)
         a = position.shape[0]
-        if env_mask is None or self._history is None or self._history.shape[0] != a:
+        every = env_mask is None or bool(env_mask.all())  # all restart: the full warm-up
+        if every or self._history is None or self._history.shape[0] != a:
             self._history = straight_history(
                 position, velocity, self.config.obs_len, self.config.dt
             )
@@ -86,6 +87,8 @@ class NSPCrowdModel:
             self._fresh = True  # the current state is the history's last frame, already fed
             return
         rows = env_mask.to(torch.bool).repeat_interleave(state.n_agents)
+        if not bool(rows.any()):
+            return
         fresh = straight_history(
             position[rows], velocity[rows], self.config.obs_len, self.config.dt
         )
