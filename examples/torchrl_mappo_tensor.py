@@ -58,7 +58,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--scene", default="plaza")
     p.add_argument("--max-steps", type=int, default=150, help="crowd episode, steps of 0.4 s")
     p.add_argument("--steps", type=int, default=32, help="collector steps per batch")
-    p.add_argument("--iterations", type=int, default=120, help="PPO iterations")
+    p.add_argument(
+        "--iterations", type=int, default=60, help="PPO iterations (the curve peaks by ~60)"
+    )
     p.add_argument("--epochs", type=int, default=4, help="passes over each batch")
     p.add_argument("--minibatches", type=int, default=4, help="minibatches per pass")
     p.add_argument("--critic", choices=("mappo", "ippo"), default="mappo",
