@@ -83,3 +83,32 @@ def test_incremental_rewarm_matches_for_other_windows(window):
 
     for a, b in zip(run(True), run(False), strict=True):
         assert torch.equal(a, b)
+
+
+def _run_env_resets(incremental: bool, steps: int = 40, restarts: tuple[int, ...] = (6, 9, 23)):
+    """Positions of 3 crowds where one environment restarts (a vector env's autoreset) at
+    steps with 1, 4 and 6 frames of the next window's warm-up fed."""
+    torch.manual_seed(0)
+    model = NSPModel(NSPConfig.for_dataset("sdd")).eval()
+    source = NSPParameterSource(model, incremental_warm=incremental)
+    sim = CrowdSimulator(
+        _scene(), CrowdConfig(n_agents=8, max_steps=10**6), n_envs=3, crowd_model=source
+    )
+    sim.reset(seed=5)
+    out = []
+    for t in range(steps):
+        if t in restarts:
+            which = torch.tensor([t % 3 == 0, t % 3 == 1, t % 3 == 2])
+            sim.reset_envs(which, [torch.Generator().manual_seed(t + e) for e in range(3)])
+        sim.step()
+        out.append(sim.state.position.clone())
+    return out
+
+
+def test_incremental_rewarm_follows_environment_restarts_bit_for_bit():
+    """Autoresets replace some environments' histories mid-window (`NSPCrowdModel.reset` with
+    an env mask, and the step where they skip a frame): the shadow warm-up is recomputed from
+    the history, so the run equals the one-shot re-warm's."""
+    fast, slow = _run_env_resets(True), _run_env_resets(False)
+    for t, (a, b) in enumerate(zip(fast, slow, strict=True)):
+        assert torch.equal(a, b), f"step {t} differs"

@@ -108,15 +108,20 @@ class NSPCrowdModel:
         self._shadow = encoders.step(local, velocity, self._shadow)
 
     def _resync_shadow(self) -> None:
-        """Recompute the shadow warm-up after rows of the history were replaced (a per-agent
-        reset): all rows, so that the products keep the shapes of the one-shot warm-up and the
-        result stays bit for bit the same."""
-        if self._shadow is None:
+        """Recompute the shadow warm-up from the history after rows of it were replaced outside
+        the frame-by-frame feed (a per-agent or per-environment reset, entrants, a step where
+        some environments skip a frame): all rows, so that the products keep the shapes of the
+        one-shot warm-up and the result stays bit for bit the same."""
+        if not self.incremental_warm:
             return
         fed = self.steps_since_warm - self._shadow_lead  # frames after frame 0 fed so far
+        if fed < 0:  # the next window's frame 0 is not in the history yet
+            self._shadow = self._shadow_origin = None
+            return
         frames = self._history[:, -(fed + 1) :]
         if fed == 0:
             self._shadow_origin = frames[:, 0]
+            self._shadow = self.inference.encoders.initial_state(frames.shape[0], frames)
         else:
             self._shadow, self._shadow_origin = self.inference.encoders.warm(frames)
 
@@ -148,6 +153,7 @@ class NSPCrowdModel:
         self._history = history
         self.encoder_state = tuple(x.clone() for x in self.encoder_state)
         self.encoder_state[0][:, rows], self.encoder_state[1][:, rows] = h, c
+        self._resync_shadow()  # the next window's warm-up sees the restarted histories
         # Only these rows' current state is their history's last frame, already fed (True:
         # every row's, still). The receding-window re-warm stays on the batch's one schedule.
         if self._fresh is not True:
@@ -200,6 +206,7 @@ class NSPCrowdModel:
         history = self._history.clone()
         history[rows] = h
         self._history = history
+        self._resync_shadow()
 
     # -- parameters ------------------------------------------------------------------------
     @torch.no_grad()
@@ -215,6 +222,7 @@ class NSPCrowdModel:
             moved = torch.cat([self._history[:, 1:], position[:, None]], 1)
             self._history = torch.where(stale[:, None, None], moved, self._history)
             self.steps_since_warm += 1
+            self._resync_shadow()  # the shadow follows the history, skipped frames included
             if self.steps_since_warm >= self.window:
                 self._warm(self._history)
             else:
