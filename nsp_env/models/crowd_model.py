@@ -93,10 +93,11 @@ class NSPCrowdModel:
         """``steps_since_warm`` at which the newest history frame is the next window's frame 0."""
         return self.window - (self.config.obs_len - 1)
 
-    def _feed_shadow(self) -> None:
+    def _feed_shadow(self, rows: Tensor | None = None) -> None:
         """Start or advance the next window's warm-up on the history's newest frame, exactly as
         `EncoderPair.warm` feeds that frame (position relative to frame 0, finite-difference
-        velocity)."""
+        velocity). ``rows`` ``[A]`` bool: only these rows took a new frame this step (the
+        others, just restarted, skip it and keep their shadow)."""
         encoders = self.inference.encoders
         if self.steps_since_warm == self._shadow_lead:
             self._shadow_origin = self._history[:, -1]
@@ -105,25 +106,47 @@ class NSPCrowdModel:
         newest, previous = self._history[:, -1], self._history[:, -2]
         local = newest - self._shadow_origin
         velocity = (newest - previous) / encoders.dt
-        self._shadow = encoders.step(local, velocity, self._shadow)
+        fed = encoders.step(local, velocity, self._shadow)
+        if rows is not None:
+            keep = ~rows[None, :, None]
+            fed = tuple(
+                torch.where(keep, old, new) for old, new in zip(self._shadow, fed, strict=True)
+            )
+        self._shadow = fed
 
-    def _resync_shadow(self) -> None:
+    def _resync_shadow(self, rows: Tensor | None = None) -> None:
         """Recompute the shadow warm-up from the history after rows of it were replaced outside
-        the frame-by-frame feed (a per-agent or per-environment reset, entrants, a step where
-        some environments skip a frame): all rows, so that the products keep the shapes of the
-        one-shot warm-up and the result stays bit for bit the same."""
-        if not self.incremental_warm:
-            return
+        the frame-by-frame feed (per-agent or per-environment resets, entrants). ``rows``
+        ``[A]`` bool: only those (the others' shadow is still their history's); None: all
+        rows, so that the products keep the shapes of the one-shot warm-up (bit for bit)."""
+        if not self.incremental_warm or self._shadow is None:
+            return  # no shadow yet: it starts from the history when frame 0 arrives
         fed = self.steps_since_warm - self._shadow_lead  # frames after frame 0 fed so far
-        if fed < 0:  # the next window's frame 0 is not in the history yet
-            self._shadow = self._shadow_origin = None
-            return
         frames = self._history[:, -(fed + 1) :]
+        if rows is not None:
+            frames = frames[rows]
         if fed == 0:
-            self._shadow_origin = frames[:, 0]
-            self._shadow = self.inference.encoders.initial_state(frames.shape[0], frames)
+            origin = frames[:, 0]
+            shadow = self.inference.encoders.initial_state(frames.shape[0], frames)
         else:
-            self._shadow, self._shadow_origin = self.inference.encoders.warm(frames)
+            shadow, origin = self.inference.encoders.warm(frames)
+        if rows is None:
+            self._shadow, self._shadow_origin = shadow, origin
+            return
+        self._shadow = tuple(x.clone() for x in self._shadow)
+        self._shadow[0][:, rows], self._shadow[1][:, rows] = shadow
+        self._shadow_origin = self._shadow_origin.clone()
+        self._shadow_origin[rows] = origin
+
+    def _end_window(self) -> None:
+        """Receding window: the LSTMs restart on the history's last 8 frames with a new origin
+        (the shadow, fed frame by frame, or the one-shot warm-up)."""
+        if self._shadow is not None:
+            self.encoder_state, self.origin = self._shadow, self._shadow_origin
+            self.steps_since_warm = 0
+            self._shadow = self._shadow_origin = None
+        else:
+            self._warm(self._history)
 
     @torch.no_grad()
     def reset(self, state: CrowdState, env_mask: Tensor | None = None) -> None:
@@ -153,7 +176,6 @@ class NSPCrowdModel:
         self._history = history
         self.encoder_state = tuple(x.clone() for x in self.encoder_state)
         self.encoder_state[0][:, rows], self.encoder_state[1][:, rows] = h, c
-        self._resync_shadow()  # the next window's warm-up sees the restarted histories
         # Only these rows' current state is their history's last frame, already fed (True:
         # every row's, still). The receding-window re-warm stays on the batch's one schedule.
         if self._fresh is not True:
@@ -206,7 +228,7 @@ class NSPCrowdModel:
         history = self._history.clone()
         history[rows] = h
         self._history = history
-        self._resync_shadow()
+        self._resync_shadow(agents.reshape(-1))
 
     # -- parameters ------------------------------------------------------------------------
     @torch.no_grad()
@@ -222,9 +244,13 @@ class NSPCrowdModel:
             moved = torch.cat([self._history[:, 1:], position[:, None]], 1)
             self._history = torch.where(stale[:, None, None], moved, self._history)
             self.steps_since_warm += 1
-            self._resync_shadow()  # the shadow follows the history, skipped frames included
+            if self.incremental_warm and self.steps_since_warm >= self._shadow_lead:
+                self._feed_shadow(stale)
+                # The restarted rows skipped this frame: their shadow restarts from their new
+                # history, one frame longer, so that it still ends the window on 8 frames.
+                self._resync_shadow(fresh)
             if self.steps_since_warm >= self.window:
-                self._warm(self._history)
+                self._end_window()
             else:
                 local = position - self.origin
                 h, c = self.inference.encoders.step(local, velocity, self.encoder_state)
@@ -237,13 +263,7 @@ class NSPCrowdModel:
             if self.incremental_warm and self.steps_since_warm >= self._shadow_lead:
                 self._feed_shadow()
             if self.steps_since_warm >= self.window:
-                # Receding window: the last 8 frames, new origin.
-                if self._shadow is not None:  # already fed, frame by frame
-                    self.encoder_state, self.origin = self._shadow, self._shadow_origin
-                    self.steps_since_warm = 0
-                    self._shadow = self._shadow_origin = None
-                else:
-                    self._warm(self._history)
+                self._end_window()
             else:
                 local = position - self.origin
                 self.encoder_state = self.inference.encoders.step(
