@@ -37,6 +37,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from nsp_env.errors import ConfigError
 from nsp_env.experiments.drivers import build_driver, is_force_model, user_callable
@@ -167,52 +168,44 @@ class PolicyController:
         self.policy = driver.background_policy
         self._built_for = (env.scene, env.config)
 
-    def reset(self, env: Any, seed: int) -> None:
+    def _start(self, env: Any, n_envs: int, seed: int) -> None:
+        """Take slot 0 of each of the ``n_envs`` crowds; the policy's draws are seeded."""
         built = self._built_for
         if built is None or built[0] is not env.scene or built[1] != env.config:
             self._build(env)  # a new scene: obstacles (ORCA), checkpoint (nsp on ETH/UCY)
-        self.mask = torch.zeros(1, env.config.n_agents, dtype=torch.bool)
-        self.mask[0, 0] = True
+        self.mask = torch.zeros(n_envs, env.config.n_agents, dtype=torch.bool)
+        self.mask[:, 0] = True
+        self.mask = self.mask.to(env.sim.device)
         generator = torch.Generator().manual_seed(int(seed))
         if self.policy is None:
             self.source.reset(env.sim.state)
         else:
             self.policy.reset(env.sim, self.mask, generator)
 
-    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
+    def _accelerations(self, env: Any) -> Tensor:
+        """``[B, N, 2]`` px/s^2: the model's forces, or the policy's actions for its slots."""
         if self.policy is None:
             forces, _, _ = compute_forces(
                 env.sim.state, env.sim.field, self.source, self.force_config
             )
-            accel = forces.total
-        else:
-            accel = self.policy.act(env.sim, self.mask)
+            return forces.total
+        return self.policy.act(env.sim, self.mask)
+
+    def reset(self, env: Any, seed: int) -> None:
+        self._start(env, 1, seed)
+
+    def __call__(self, observation: np.ndarray, env: Any) -> np.ndarray:
+        accel = self._accelerations(env)
         return _box(env, accel[0, 0].double().numpy() * env.scene.metres_per_pixel)
 
     frame = "world"
 
     def reset_batch(self, env: Any, seeds: list[int]) -> None:
         """Start B episodes: the agents of slot 0 of all B crowds are this policy's."""
-        built = self._built_for
-        if built is None or built[0] is not env.scene or built[1] != env.config:
-            self._build(env)
-        self.mask = torch.zeros(env.num_envs, env.config.n_agents, dtype=torch.bool)
-        self.mask[:, 0] = True
-        self.mask = self.mask.to(env.sim.device)
-        generator = torch.Generator().manual_seed(int(seeds[0]))
-        if self.policy is None:
-            self.source.reset(env.sim.state)
-        else:
-            self.policy.reset(env.sim, self.mask, generator)
+        self._start(env, env.num_envs, seeds[0])
 
     def act_batch(self, observations: np.ndarray, env: Any) -> np.ndarray:
-        if self.policy is None:
-            forces, _, _ = compute_forces(
-                env.sim.state, env.sim.field, self.source, self.force_config
-            )
-            accel = forces.total
-        else:
-            accel = self.policy.act(env.sim, self.mask)
+        accel = self._accelerations(env)
         a_max = env.config.max_acceleration_mps2
         world = accel[:, 0].double().cpu().numpy() * env.scene.metres_per_pixel
         return np.clip(world, -a_max, a_max).astype(np.float32)
