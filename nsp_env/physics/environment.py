@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nsp_env.physics.backends import compiled_kernel, takes_compiled_pass
 from nsp_env.scenes.scene import Scene
 
 
@@ -146,19 +147,9 @@ class ObstacleField:
     def _use_numba(self, position: Tensor, velocity: Tensor) -> bool:
         """Whether `repulsion` takes the compiled pass (`backend`, as `WallConstraint`'s)."""
         backend = getattr(self, "backend", "auto")  # (objects pickled before it existed)
-        if backend == "torch":
-            return False
-        applies = (
-            position.device.type == "cpu"
-            and position.dtype == velocity.dtype == torch.float32
-            and not (position.requires_grad or velocity.requires_grad)
+        return takes_compiled_pass(
+            backend, "environment_kernel", (position, velocity), "F_env", "ObstacleField"
         )
-        if backend == "numba" and not applies:
-            raise ValueError(
-                "the numba F_env takes float32 CPU tensors without autograd; use "
-                "ObstacleField.backend = 'torch' for others"
-            )
-        return applies and _environment_kernel() is not None
 
     def _repulsion_numba(
         self, flat: Tensor, velocity: Tensor, weights: Tensor, r_env: float, min_distance: float
@@ -166,7 +157,7 @@ class ObstacleField:
         """F_env / k_env ``[K, 2]`` in one compiled pass (the torch path's arithmetic)."""
         side = float(round(r_env))
         force = torch.empty_like(flat)
-        _environment_kernel()(
+        compiled_kernel("environment_kernel")(
             self.tables.numpy(),
             self.width + 1,
             np.float32(self.width),
@@ -196,15 +187,6 @@ class ObstacleField:
                 else None
             )
         return self._weights[key]
-
-
-def _environment_kernel():
-    """The compiled F_env kernel, or None when numba is not installed."""
-    try:
-        from nsp_env.physics._compiled import environment_kernel
-    except ImportError:
-        return None
-    return environment_kernel
 
 
 @functools.lru_cache(maxsize=16)

@@ -25,19 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-#: Projection back ends: "numba" (one compiled pass, `nsp_env.physics._compiled`), "torch"
-#: (batched tensor ops, the reference) and "auto" (numba where it is installed and applies:
-#: CPU, float32, no autograd).
-BACKENDS = ("auto", "numba", "torch")
-
-
-def _numba_kernel():
-    """The compiled projection kernel, or None when numba is not installed."""
-    try:
-        from nsp_env.physics._compiled import project_kernel
-    except ImportError:
-        return None
-    return project_kernel
+from nsp_env.physics.backends import BACKENDS, compiled_kernel, takes_compiled_pass
 
 
 class WallConstraint:
@@ -54,7 +42,7 @@ class WallConstraint:
             raise ValueError(
                 f"unknown wall projection backend {backend!r}; choose one of {', '.join(BACKENDS)}"
             )
-        if backend == "numba" and _numba_kernel() is None:
+        if backend == "numba" and compiled_kernel("project_kernel") is None:
             raise ImportError("backend='numba' needs numba: pip install numba (or use 'torch')")
         self.backend = backend
         obstacle = np.asarray(obstacle, dtype=bool)
@@ -192,19 +180,10 @@ class WallConstraint:
 
     def _use_numba(self, position: Tensor, velocity: Tensor) -> bool:
         backend = getattr(self, "backend", "auto")  # (objects pickled before it existed)
-        if backend == "torch":
-            return False
-        applies = (
-            position.device.type == "cpu"
-            and position.dtype == velocity.dtype == self.table.dtype == torch.float32
-            and not (position.requires_grad or velocity.requires_grad)
+        tensors = (position, velocity, self.table)
+        return takes_compiled_pass(
+            backend, "project_kernel", tensors, "wall projection", "WallConstraint"
         )
-        if backend == "numba" and not applies:
-            raise ValueError(
-                "the numba wall projection takes float32 CPU tensors without autograd; "
-                "use WallConstraint.backend = 'torch' for others"
-            )
-        return applies and _numba_kernel() is not None
 
     def _project_numba(
         self,
@@ -226,7 +205,7 @@ class WallConstraint:
             # A Python radius meets float32 tensors as float32 (radius + 1.5 rounded once).
             radius = torch.full((n,), float(radius_px), dtype=torch.float32)
             reach = torch.full((n,), float(radius_px) + 1.5, dtype=torch.float32)
-        moved = _numba_kernel()(
+        moved = compiled_kernel("project_kernel")(
             self.table.numpy(),
             self.width,
             self.height,
